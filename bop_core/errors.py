@@ -69,3 +69,39 @@ class PlanningError(BopError):
 
 class UnsolvableTaskError(PlanningError):
     """The planner proved that no plan reaches the goal from the initial state."""
+
+
+class GeometryError(BopError):
+    """A pose, rotation or transform is malformed (wrong shape, non-finite, not unit/orthonormal).
+
+    Deliberately not a ``ValueError``: raised inside a pydantic validator it propagates as
+    itself instead of being folded into a ``ValidationError``.
+    """
+
+
+class PlatformError(BopError):
+    """A platform (robot or simulator) cannot do what was asked: not reset, stopped, bad action."""
+
+
+class PerceptionError(PlatformError):
+    """A perception stack cannot deliver pose estimates (sensor down, no calibration)."""
+
+
+class ControlError(PlatformError):
+    """A control prior cannot track a reference or find a feasible reference trajectory."""
+
+
+class AnnotationError(BopError):
+    """An annotator backend failed: service error, or an answer outside the vocabulary."""
+
+
+class PolicyError(BopError):
+    """A skill policy got an observation or history it cannot use (wrong shape, not reset)."""
+
+
+class PolicyFileError(InputFormatError, PolicyError):
+    """A saved skill policy (directory, ``config.json``, weights) is missing, corrupt or
+    does not match what loads it (observation layout, format version, tensor shapes).
+
+    ``source`` names the file or directory; the message says which field and what to do.
+    """

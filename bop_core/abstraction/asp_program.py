@@ -1,0 +1,157 @@
+"""Translate transition graphs to the ASP facts of ``encodings/strips.lp`` and decode models.
+
+Graph ``i`` of a solve is instance ``i + 1``; its labels are numbered by their position in
+the solve's label list (1-based); predicates are slots ``1..P``; objects ``1..n``.
+Decoded names: predicates ``p1..pk``, objects ``o1..on``, parameters ``?x1..?xk``, and
+actions named after their skill label (lower-case PDDL identifiers).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+
+from bop_core.graph.model import TransitionGraph
+from bop_core.planning.model import Action, Atom, Domain, Predicate
+
+
+def encoding_path(name: str) -> str:
+    """Filesystem path of a packaged encoding (``strips.lp``, ``fixed_model.lp``, ...)."""
+    return str(resources.files("bop_core.abstraction") / "encodings" / name)
+
+
+def pddl_identifier(label: str) -> str:
+    """A skill label as a PDDL name: lower case, ``[a-z0-9_-]``, starting with a letter."""
+    name = re.sub(r"[^a-z0-9_-]+", "_", label.strip().lower()).strip("_") or "action"
+    return name if name[0].isalpha() else f"a_{name}"
+
+
+@dataclass
+class GraphFacts:
+    """How one graph enters a solve: its instance id and what is assumed about it."""
+
+    graph: TransitionGraph
+    instance: int
+    complete_nodes: set[int] | None = None  # None: every node is complete
+    object_range: tuple[int, int] = (1, 1)  # (min, max) objects; min == max pins the count
+
+
+def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
+    """Facts for one graph instance."""
+    i = spec.instance
+    facts = [f"inst({i})."]
+    complete = set(spec.graph.nodes) if spec.complete_nodes is None else spec.complete_nodes
+    for n in sorted(spec.graph.nodes):
+        facts.append(f"node({i},{n}).")
+        if n in complete:
+            facts.append(f"complete({i},{n}).")
+    for e in spec.graph.edges:
+        facts.append(f"edge({i},{e.source},{e.target},{label_ids[e.label]}).")
+    lo, hi = spec.object_range
+    facts.append(f"cand({i},1..{hi}).")
+    if lo == hi:
+        facts.append(f"fixobj({i},{hi}).")
+    elif lo > 1:
+        facts.append(f":- not obj({i},{lo}).")
+    return facts
+
+
+def bound_facts(labels: Sequence[str], max_predicates: int, max_predicate_arity: int,
+                max_action_arity: int) -> list[str]:
+    facts = [f"label({k})." for k in range(1, len(labels) + 1)]
+    facts.append(f"pslot(1..{max_predicates}).")
+    facts.append(f"max_pred_arity({max_predicate_arity}).")
+    facts.append(f"max_action_arity({max_action_arity}).")
+    return facts
+
+
+@dataclass
+class DecodedModel:
+    """A model read back from clingo symbols."""
+
+    domain: Domain
+    objects: dict[int, list[str]]  # instance -> object names
+    node_states: dict[int, dict[int, frozenset[Atom]]]  # instance -> node -> atoms
+    static_predicates: list[str]
+    unobserved: int
+    cost: list[int] = field(default_factory=list)
+
+
+def _args(x: int, y: int, names: Sequence[str]) -> tuple[str, ...]:
+    return tuple(names[v - 1] for v in (x, y) if v > 0)
+
+
+def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> DecodedModel:
+    """Turn the shown atoms of a model into a Domain and node valuations."""
+    arity: dict[int, int] = {}
+    aarity: dict[int, int] = {}
+    schema: dict[str, dict[int, list[tuple[int, int, int]]]] = {"pre": {}, "add": {}, "del": {}}
+    neq: dict[int, list[tuple[int, int]]] = {}
+    objects: dict[int, int] = {}
+    vals: dict[int, dict[int, set[tuple[int, int, int]]]] = {}
+    static: list[int] = []
+    unobserved = 0
+    for s in symbols:
+        a = [arg.number for arg in s.arguments]
+        if s.name == "parity":
+            arity[a[0]] = a[1]
+        elif s.name == "aarity":
+            aarity[a[0]] = a[1]
+        elif s.name in schema:
+            schema[s.name].setdefault(a[0], []).append((a[1], a[2], a[3]))
+        elif s.name == "neq":
+            neq.setdefault(a[0], []).append((a[1], a[2]))
+        elif s.name == "obj":
+            objects[a[0]] = max(objects.get(a[0], 0), a[1])
+        elif s.name == "val":
+            vals.setdefault(a[0], {}).setdefault(a[1], set()).add((a[2], a[3], a[4]))
+        elif s.name == "static":
+            static.append(a[0])
+        elif s.name == "unobserved":
+            unobserved += 1
+    pred_name = {p: f"p{p}" for p in sorted(arity)}
+    predicates = tuple(Predicate(name=pred_name[p], arity=arity[p]) for p in sorted(arity))
+    actions = []
+    for lab_id, label in enumerate(labels, start=1):
+        params = tuple(f"?x{k}" for k in range(1, aarity.get(lab_id, 0) + 1))
+
+        def atoms(kind: str, lab_id: int = lab_id, params: tuple = params) -> tuple[Atom, ...]:
+            return tuple(sorted(Atom(pred_name[p], _args(x, y, params))
+                                for p, x, y in schema[kind].get(lab_id, [])))
+
+        actions.append(Action(
+            name=pddl_identifier(label), parameters=params,
+            preconditions=atoms("pre"), add_effects=atoms("add"), del_effects=atoms("del"),
+            inequalities=tuple(sorted((params[x - 1], params[y - 1])
+                                      for x, y in neq.get(lab_id, [])))))
+    domain = Domain(name=domain_name, predicates=predicates, actions=tuple(actions))
+    object_names = {i: [f"o{k}" for k in range(1, n + 1)] for i, n in objects.items()}
+    states: dict[int, dict[int, frozenset[Atom]]] = {}
+    for i, per_node in vals.items():
+        names = object_names[i]
+        states[i] = {n: frozenset(Atom(pred_name[p], _args(o1, o2, names)) for p, o1, o2 in atoms)
+                     for n, atoms in per_node.items()}
+    return DecodedModel(domain=domain, objects=object_names, node_states=states,
+                        static_predicates=[pred_name[p] for p in sorted(static)],
+                        unobserved=unobserved)
+
+
+def fixed_model_facts(domain: Domain, labels: Sequence[str]) -> list[str]:
+    """Facts that pin ``domain`` (as decoded by :func:`decode_model`) for a new solve."""
+    slot = {p.name: k for k, p in enumerate(domain.predicates, start=1)}
+    facts = [f"fpred({k}). fparity({k},{p.arity})." for p, k in
+             ((p, slot[p.name]) for p in domain.predicates)]
+    for lab_id, label in enumerate(labels, start=1):
+        action = domain.action(pddl_identifier(label))
+        index = {p: k for k, p in enumerate(action.parameters, start=1)}
+        facts.append(f"faarity({lab_id},{len(action.parameters)}).")
+        for a, b in action.inequalities:
+            facts.append(f"fneq({lab_id},{index[a]},{index[b]}).")
+        for kind, atoms in (("fpre", action.preconditions), ("fadd", action.add_effects),
+                            ("fdel", action.del_effects)):
+            for atom in atoms:
+                xs = [index[v] for v in atom.args] + [0, 0]
+                facts.append(f"{kind}({lab_id},{slot[atom.predicate]},{xs[0]},{xs[1]}).")
+    return facts

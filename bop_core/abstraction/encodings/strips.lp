@@ -1,0 +1,133 @@
+% Learning a first-order STRIPS model from labelled state-transition graphs.
+% After Bonet & Geffner (ECAI 2020) and Rodriguez, Bonet, Romero & Geffner (KR 2021);
+% this encoding is our own. A model is:
+%   predicates p(P) with arity 0..2, one lifted action per label with arity 0..3,
+%   positive preconditions, add and delete effects over the action's parameters,
+%   parameter inequalities, a set of objects per graph and a valuation of every node,
+% such that every edge N -L-> M is a grounding of L applicable in N whose successor
+% is exactly M, and (for nodes marked complete) every applicable grounding of L in N
+% realises an L-edge out of N. Distinct nodes get distinct valuations.
+%
+% Input facts (see solver.py):
+%   inst(I). node(I,N). edge(I,N,M,L). label(L). complete(I,N).
+%   cand(I,O)        candidate objects 1..max_objects of graph I
+%   pslot(P)         predicate slots 1..max_predicates
+%   max_pred_arity(A). max_action_arity(K).
+%   fixed_* facts pin a model for verification (fixed_model.).
+
+#const del_in_pre = 1.
+#defined drop/4. #defined fixobj/2. #defined complete/2.
+
+% ---------------------------------------------------------------- objects
+{ obj(I,O) } :- cand(I,O).
+obj(I,O) :- cand(I,O), fixobj(I,N), O <= N.        % exact object count when given
+:- obj(I,O), fixobj(I,N), O > N.
+:- obj(I,O), cand(I,O-1), not obj(I,O-1).          % objects are a prefix 1..n
+:- inst(I), not obj(I,1).
+
+% ---------------------------------------------------------------- predicates
+{ pred(P) } :- pslot(P).
+:- pred(P), pslot(P-1), not pred(P-1).             % used slots are a prefix
+1 { parity(P,A) : A = 0..Amax } 1 :- pred(P), max_pred_arity(Amax).
+:- parity(P,A), parity(P-1,B), A < B.              % arity non-decreasing over slots
+
+% ---------------------------------------------------------------- actions
+1 { aarity(L,K) : K = 0..Kmax } 1 :- label(L), max_action_arity(Kmax).
+par(L,X) :- aarity(L,K), X = 1..K.
+{ neq(L,X,Y) } :- par(L,X), par(L,Y), X < Y.
+
+% schema atoms: predicate P over parameters (X,Y); 0 = no argument
+satom(L,P,0,0) :- label(L), parity(P,0).
+satom(L,P,X,0) :- par(L,X), parity(P,1).
+satom(L,P,X,Y) :- par(L,X), par(L,Y), parity(P,2).
+
+{ pre(L,P,X,Y) ; add(L,P,X,Y) ; del(L,P,X,Y) } :- satom(L,P,X,Y).
+:- add(L,P,X,Y), pre(L,P,X,Y).                      % adding a precondition is a no-op
+:- del(L,P,X,Y), not pre(L,P,X,Y), del_in_pre = 1.  % deletes are preconditions
+:- add(L,P,X,Y), del(L,P,X,Y).
+changes(L) :- add(L,_,_,_).
+changes(L) :- del(L,_,_,_).
+:- label(L), not changes(L).
+
+% every parameter is mentioned by the schema
+mentions(L,X) :- pre(L,_,X,_).   mentions(L,X) :- pre(L,_,_,X).
+mentions(L,X) :- add(L,_,X,_).   mentions(L,X) :- add(L,_,_,X).
+:- par(L,X), not mentions(L,X).
+
+% a predicate that no schema mentions is useless
+inschema(P) :- pre(_,P,_,_).  inschema(P) :- add(_,P,_,_).
+:- pred(P), not inschema(P).
+fluent(P) :- add(_,P,_,_).
+fluent(P) :- del(_,P,_,_).
+static(P) :- pred(P), not fluent(P).
+
+% ---------------------------------------------------------------- groundings
+% tuples (A,B,C) of objects for the parameters, 0-padded
+tup(I,L,(0,0,0)) :- inst(I), aarity(L,0).
+tup(I,L,(A,0,0)) :- aarity(L,1), obj(I,A).
+tup(I,L,(A,B,0)) :- aarity(L,2), obj(I,A), obj(I,B), not bad2(L,A,B).
+tup(I,L,(A,B,C)) :- aarity(L,3), obj(I,A), obj(I,B), obj(I,C), not bad3(L,A,B,C).
+bad2(L,A,A) :- neq(L,1,2), cand(_,A).
+bad3(L,A,B,C) :- aarity(L,3), cand(I,A), cand(I,B), cand(I,C), neq(L,1,2), A = B.
+bad3(L,A,B,C) :- aarity(L,3), cand(I,A), cand(I,B), cand(I,C), neq(L,1,3), A = C.
+bad3(L,A,B,C) :- aarity(L,3), cand(I,A), cand(I,B), cand(I,C), neq(L,2,3), B = C.
+
+targ(T,0,0) :- tup(_,_,T).
+targ((A,B,C),1,A) :- tup(_,_,(A,B,C)).
+targ((A,B,C),2,B) :- tup(_,_,(A,B,C)), B > 0.
+targ((A,B,C),3,C) :- tup(_,_,(A,B,C)), C > 0.
+
+% ground atoms (P,O1,O2) of graph I
+gatom(I,P,0,0)  :- inst(I), parity(P,0).
+gatom(I,P,O,0)  :- obj(I,O), parity(P,1).
+gatom(I,P,O,O2) :- obj(I,O), obj(I,O2), parity(P,2).
+
+% ---------------------------------------------------------------- valuations
+{ val(I,N,P,O1,O2) : gatom(I,P,O1,O2) } :- node(I,N).
+% static atoms have one value per graph
+sval(I,P,O1,O2) :- val(I,N,P,O1,O2), static(P), root(I,N).
+:- static(P), node(I,N), gatom(I,P,O1,O2), val(I,N,P,O1,O2), not sval(I,P,O1,O2).
+:- static(P), node(I,N), sval(I,P,O1,O2), not val(I,N,P,O1,O2).
+root(I,N) :- node(I,N), not node(I,M) : node(I,M), M < N.
+
+differ(I,N,M) :- node(I,N), node(I,M), N < M, gatom(I,P,O1,O2),
+                 val(I,N,P,O1,O2), not val(I,M,P,O1,O2).
+differ(I,N,M) :- node(I,N), node(I,M), N < M, gatom(I,P,O1,O2),
+                 not val(I,N,P,O1,O2), val(I,M,P,O1,O2).
+:- node(I,N), node(I,M), N < M, not differ(I,N,M).
+
+% ---------------------------------------------------------------- transitions
+notapp(I,N,L,T) :- node(I,N), tup(I,L,T), pre(L,P,X,Y), targ(T,X,O1), targ(T,Y,O2),
+                   not val(I,N,P,O1,O2).
+app(I,N,L,T) :- node(I,N), tup(I,L,T), not notapp(I,N,L,T).
+
+addg(I,L,T,P,O1,O2) :- add(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
+delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
+
+% every edge is realised by at least one applicable grounding
+1 { emap(I,N,M,L,T) : tup(I,L,T) } :- edge(I,N,M,L), not drop(I,N,M,L).
+:- emap(I,N,M,L,T), not app(I,N,L,T).
+% ... whose successor is exactly M (add wins over delete, as in PDDL)
+:- emap(I,N,M,L,T), gatom(I,P,O1,O2), val(I,M,P,O1,O2), not val(I,N,P,O1,O2),
+   not addg(I,L,T,P,O1,O2).
+:- emap(I,N,M,L,T), gatom(I,P,O1,O2), not val(I,M,P,O1,O2), val(I,N,P,O1,O2),
+   not delg(I,L,T,P,O1,O2).
+:- emap(I,N,M,L,T), addg(I,L,T,P,O1,O2), not val(I,M,P,O1,O2).
+:- emap(I,N,M,L,T), delg(I,L,T,P,O1,O2), not addg(I,L,T,P,O1,O2), val(I,M,P,O1,O2).
+
+% completeness: every applicable grounding in a complete node realises an edge
+realised(I,N,L,T) :- emap(I,N,_,L,T).
+:- complete(I,N), app(I,N,L,T), not realised(I,N,L,T).
+% open nodes: count applicable groundings that realise no observed edge
+unobserved(I,N,L,T) :- node(I,N), not complete(I,N), app(I,N,L,T), not realised(I,N,L,T).
+
+% ---------------------------------------------------------------- preferences
+#minimize { 1@3,I,N,L,T : unobserved(I,N,L,T) }.
+#minimize { 1@2,I,O : obj(I,O) }.
+#minimize { 3@1,P : pred(P) ; A@1,p,P : parity(P,A) ; 2@1,L,X : par(L,X) ;
+            1@1,pre,L,P,X,Y : pre(L,P,X,Y) ; 1@1,add,L,P,X,Y : add(L,P,X,Y) ;
+            1@1,del,L,P,X,Y : del(L,P,X,Y) ; 1@1,neq,L,X,Y : neq(L,X,Y) }.
+
+#show obj/2. #show pred/1. #show parity/2. #show aarity/2. #show neq/3.
+#show pre/4. #show add/4. #show del/4. #show val/5. #show static/1.
+#show unobserved/4.

@@ -1,0 +1,431 @@
+"""The ASP abstraction solver: the simplest STRIPS model whose grounding is the graph.
+
+Paper section 4.3.2 (after Bonet & Geffner, ECAI 2020; Rodriguez et al., KR 2021).
+The search runs an outer loop over small hyperparameters, cheapest first:
+
+- ``n`` objects of the (smallest) learning graph, ``p`` predicate slots, ``k`` largest
+  action arity; the order is by ``n + p``, then ``n``, then ``k``. Configurations that the
+  graph alone rules out (too few ground atoms to tell its nodes apart, or fewer
+  groundings than a label's out-degree) are skipped without a solver call.
+- Each configuration is one clingo call on ``encodings/strips.lp``: satisfiability within
+  ``call_time_s``; the first model found is then optimised (fewer predicates, parameters
+  and literals) for up to ``optimize_time_s``.
+- Every model is checked by the independent verifier (``verify.py``) on every input
+  graph; graphs given for verification only get their valuations from a multi-shot
+  fixed-model solve over a ball around node 0 whose candidates are confirmed by the
+  verifier (a refuted candidate is added as a nogood and the same grounding re-solved).
+  When a verification graph refutes the model, it joins the learning set (the
+  learner-strips practice of learning on small instances and verifying on larger ones).
+
+Partial graphs (paper 6.1.1): with ``assume_complete=False`` (or when no model makes the
+observed graph complete), every observed edge must be explained but the model may add
+unobserved transitions; their number is minimised first.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+import clingo
+
+from bop_core.abstraction.asp_program import (
+    DecodedModel,
+    GraphFacts,
+    bound_facts,
+    decode_model,
+    encoding_path,
+    fixed_model_facts,
+    graph_facts,
+)
+from bop_core.abstraction.types import Abstraction, AbstractionBounds
+from bop_core.abstraction.verify import verify_abstraction
+from bop_core.errors import AbstractionError
+from bop_core.graph.model import TransitionGraph
+from bop_core.planning.model import Atom, Domain
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class CallOutcome:
+    """Result of one clingo call."""
+
+    status: str  # "sat", "unsat" or "unknown" (time limit)
+    model: DecodedModel | None = None
+    first_model_s: float | None = None
+    best_model_s: float | None = None
+    optimum_proven: bool = False
+    seconds: float = 0.0
+    ground_s: float = 0.0
+    drops: list[tuple[int, int, int, int]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    objects: int
+    predicates: int
+    action_arity: int
+
+    def __str__(self) -> str:
+        return f"objects={self.objects} predicates<={self.predicates} action_arity<={self.action_arity}"
+
+
+def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str],
+                call_time_s: float, optimize_time_s: float, threads: int,
+                domain_name: str) -> CallOutcome:
+    """Ground and solve once; stop ``optimize_time_s`` after the first model."""
+    ctl = clingo.Control([f"--parallel-mode={threads}", "--opt-mode=opt"] if threads > 1
+                         else ["--opt-mode=opt"])
+    for path in files:
+        ctl.load(path)
+    ctl.add("base", [], "\n".join(programs))
+    start = time.perf_counter()
+    ctl.ground([("base", [])])
+    ground_s = time.perf_counter() - start
+    outcome = CallOutcome(status="unknown", ground_s=ground_s)
+    best: dict = {}
+    t0 = time.perf_counter()
+
+    def on_model(model: clingo.Model) -> None:
+        now = time.perf_counter() - t0
+        if outcome.first_model_s is None:
+            outcome.first_model_s = now
+        best["symbols"] = model.symbols(shown=True)
+        best["cost"] = list(model.cost)
+        outcome.best_model_s = now
+
+    with ctl.solve(on_model=on_model, async_=True) as handle:
+        deadline = t0 + call_time_s
+        finished = False
+        while not finished:
+            now = time.perf_counter()
+            limit = deadline if outcome.first_model_s is None else min(
+                deadline + optimize_time_s, t0 + outcome.first_model_s + optimize_time_s)
+            if now >= limit:
+                break
+            finished = handle.wait(min(0.05, limit - now))
+        if not finished:
+            handle.cancel()
+        result = handle.get()
+    outcome.seconds = time.perf_counter() - t0
+    if best:
+        outcome.status = "sat"
+        outcome.optimum_proven = bool(result.exhausted)
+        outcome.model = decode_model(best["symbols"], labels, domain_name)
+        outcome.model.cost = best["cost"]
+        outcome.drops = [tuple(a.number for a in s.arguments)
+                         for s in best["symbols"] if s.name == "drop"]
+    elif result.unsatisfiable:
+        outcome.status = "unsat"
+    return outcome
+
+
+def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
+    degree: dict[tuple[int, str], int] = {}
+    for e in graph.edges:
+        degree[(e.source, e.label)] = degree.get((e.source, e.label), 0) + 1
+    out: dict[str, int] = {}
+    for (_, label), d in degree.items():
+        out[label] = max(out.get(label, 0), d)
+    return out
+
+
+def check_graph(graph: TransitionGraph) -> None:
+    """Reject graphs no STRIPS model can explain before any solving, naming the culprit."""
+    if not graph.nodes:
+        raise AbstractionError(f"graph {graph.name!r} is empty: nothing to learn from")
+    if not graph.edges:
+        raise AbstractionError(f"graph {graph.name!r} has no edges: no action can be learned")
+    if 0 not in graph.nodes:
+        raise AbstractionError(f"graph {graph.name!r} has no node 0 (the initial state)")
+    loops = [e for e in graph.edges if e.source == e.target]
+    if loops:
+        raise AbstractionError(
+            f"graph {graph.name!r} has self-loops, which no STRIPS action with effects can "
+            f"produce: {[(e.source, e.label) for e in loops][:10]}; merge or drop them",
+            conflicts=[e.key for e in loops])
+
+
+def ball_subgraph(graph: TransitionGraph, radius: int) -> tuple[TransitionGraph, set[int]]:
+    """The nodes within ``radius`` undirected steps of node 0, and those of them whose
+    out-edges all stay inside (the nodes that keep the completeness constraint)."""
+    neighbours: dict[int, set[int]] = {n: set() for n in graph.nodes}
+    for e in graph.edges:
+        neighbours[e.source].add(e.target)
+        neighbours[e.target].add(e.source)
+    dist = {0: 0}
+    queue = deque([0])
+    while queue:
+        n = queue.popleft()
+        if dist[n] == radius:
+            continue
+        for m in sorted(neighbours[n]):
+            if m not in dist:
+                dist[m] = dist[n] + 1
+                queue.append(m)
+    sub = TransitionGraph(name=f"{graph.name}[r={radius}]", labels=list(graph.labels))
+    for n in sorted(dist):
+        sub.add_node(n)
+    inside = set(dist)
+    complete = set(inside)
+    for e in graph.edges:
+        if e.source in inside and e.target in inside:
+            sub.add_edge(e.source, e.label, e.target)
+        elif e.source in inside:
+            complete.discard(e.source)
+    return sub, complete
+
+
+class ASPAbstractionSolver:
+    """Learn a lifted STRIPS domain from labelled graphs with clingo (an AbstractionSolver).
+
+    ``call_time_s``: time for one configuration to find a first model (or be refuted);
+    ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads.
+    """
+
+    name = "asp"
+
+    def __init__(self, call_time_s: float = 6.0, optimize_time_s: float = 3.0,
+                 threads: int = 2, max_objects: int = 14, max_predicates: int = 7,
+                 max_action_arity: int = 3, domain_name: str = "learned"):
+        self.call_time_s = call_time_s
+        self.optimize_time_s = optimize_time_s
+        self.threads = threads
+        self.max_objects = max_objects
+        self.max_predicates = max_predicates
+        self.max_action_arity = max_action_arity
+        self.domain_name = domain_name
+
+    # ------------------------------------------------------------------ public API
+    def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
+              time_limit_s: float | None = 120.0, progress: Progress | None = None, *,
+              verify_graphs: Sequence[TransitionGraph] = (),
+              assume_complete: bool | None = None) -> Abstraction:
+        """Find and verify a model of ``graphs``; also explain ``verify_graphs``.
+
+        ``assume_complete``: True treats every graph as the full state space; False as
+        partial (cover every observed edge, may add unobserved ones); None tries complete
+        first and falls back to partial. Raises :class:`AbstractionError` with the tried
+        bounds (and, when it can isolate them, the conflicting edges) if no model is found.
+        """
+        say = progress or (lambda _msg: None)
+        bounds = bounds or AbstractionBounds()
+        if not graphs:
+            raise AbstractionError("no graphs given to learn from")
+        for g in (*graphs, *verify_graphs):
+            check_graph(g)
+        deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
+        labels = sorted({lab for g in (*graphs, *verify_graphs) for lab in g.labels
+                         if any(e.label == lab for e in g.edges)})
+        learning = sorted(graphs, key=lambda g: (len(g.nodes), len(g.edges)))
+        pending = sorted(verify_graphs, key=lambda g: (len(g.nodes), len(g.edges)))
+        tried: list[str] = []
+        started = time.perf_counter()
+        modes = [True, False] if assume_complete is None else [assume_complete]
+        while True:
+            model, search_stats = None, {}
+            for complete in modes:
+                model, search_stats = self._search(learning, labels, bounds, complete,
+                                                   deadline, say, tried)
+                if model is not None:
+                    break
+            if model is None:
+                raise self._no_model_error(learning, labels, bounds, tried, say)
+            # every learning graph must be regenerated by the model
+            states, objects = self._learning_states(model, learning)
+            failures = self._verify_all(model.domain, learning, states, objects,
+                                        partial=not search_stats["complete"])
+            if failures:
+                raise AbstractionError(
+                    "the solver's model did not pass the independent verifier: "
+                    + "; ".join(failures), tried=tried)
+            # verification graphs: find valuations with the model fixed
+            refuted = None
+            for g in pending:
+                say(f"verifying the model on {g.name} ({len(g.nodes)} nodes)")
+                found = self.find_valuation(model.domain, labels, g, deadline=deadline)
+                if found is None:
+                    refuted = g
+                    break
+                states[g.name], objects[g.name] = found
+            if refuted is None:
+                break
+            say(f"model does not explain {refuted.name}; adding it to the learning set")
+            tried.append(f"model refuted by {refuted.name}; re-learning with it")
+            learning.append(refuted)
+            pending = [g for g in pending if g is not refuted]
+        total = time.perf_counter() - started
+        all_objects = max(objects.values(), key=len)
+        stats = dict(search_stats, total_s=round(total, 3), tried=tried,
+                     graph_objects=objects, learned_on=[g.name for g in learning],
+                     verified_on=[g.name for g in (*learning, *pending)],
+                     static_predicates=model.static_predicates)
+        return Abstraction(domain=model.domain, objects=all_objects, node_states=states,
+                           stats=stats, report_lines=list(tried))
+
+    # ------------------------------------------------------------------ outer loop
+    def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds) -> Iterator[SearchConfig]:
+        max_n = bounds.num_objects or self.max_objects
+        min_n = bounds.num_objects or 1
+        max_p = bounds.max_predicates or self.max_predicates
+        max_k = self.max_action_arity if bounds.max_action_arity is None \
+            else bounds.max_action_arity
+        arity = bounds.max_predicate_arity
+        degree = _max_out_degree(graph)
+        bits = math.log2(max(len(graph.nodes), 1))
+        for total in range(min_n + 1, max_n + max_p + 1):
+            for n in range(min_n, min(max_n, total - 1) + 1):
+                p = total - n
+                if p > max_p or p * n ** arity < bits:
+                    continue
+                for k in range(0, max_k + 1):
+                    if any(max(n, 1) ** k < d for d in degree.values()):
+                        continue
+                    yield SearchConfig(n, p, k)
+
+    def _search(self, learning: list[TransitionGraph], labels: list[str],
+                bounds: AbstractionBounds, complete: bool, deadline: float | None,
+                say: Progress, tried: list[str]) -> tuple[DecodedModel | None, dict]:
+        mode = "complete" if complete else "partial"
+        label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
+        for config in self._configs(learning[0], bounds):
+            remaining = None if deadline is None else deadline - time.perf_counter()
+            if remaining is not None and remaining <= 0.5:
+                tried.append(f"{mode}: stopped at {config} (time limit)")
+                say("time limit reached")
+                return None, {}
+            call_time = self.call_time_s if remaining is None else min(self.call_time_s,
+                                                                       remaining)
+            programs = bound_facts(labels, config.predicates, bounds.max_predicate_arity,
+                                   config.action_arity)
+            for i, g in enumerate(learning, start=1):
+                rng = (config.objects, config.objects) if i == 1 else \
+                    (config.objects, config.objects + 3)
+                programs += graph_facts(GraphFacts(g, i, None if complete else set(), rng),
+                                        label_ids)
+            if bounds.max_static_predicates is not None:
+                programs.append(f":- #count {{ P : static(P) }} > {bounds.max_static_predicates}.")
+            say(f"{mode}: trying {config}")
+            out = _run_clingo(programs, [encoding_path("strips.lp")], labels, call_time,
+                              self.optimize_time_s, self.threads, self.domain_name)
+            tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
+                         f"(grounding {out.ground_s:.2f} s)")
+            say(tried[-1])
+            if out.status == "sat":
+                stats = {"complete": complete, "config": config.__dict__,
+                         "first_model_s": round(out.first_model_s or 0.0, 3),
+                         "best_model_s": round(out.best_model_s or 0.0, 3),
+                         "optimum_proven": out.optimum_proven, "cost": out.model.cost,
+                         "unobserved_transitions": out.model.unobserved,
+                         "ground_s": round(out.ground_s, 3)}
+                return out.model, stats
+        return None, {}
+
+    # ------------------------------------------------------------------ verification
+    @staticmethod
+    def _learning_states(model: DecodedModel, learning: list[TransitionGraph]):
+        states = {g.name: model.node_states.get(i, {}) for i, g in enumerate(learning, 1)}
+        objects = {g.name: model.objects[i] for i, g in enumerate(learning, 1)}
+        return states, objects
+
+    @staticmethod
+    def _verify_all(domain: Domain, graphs, states, objects, partial: bool) -> list[str]:
+        failures = []
+        for g in graphs:
+            result = verify_abstraction(g, domain, objects[g.name], states[g.name],
+                                        partial=partial)
+            if not result.ok:
+                failures.append(f"{g.name}: {result.reason}")
+        return failures
+
+    def find_valuation(self, domain: Domain, labels: Sequence[str], graph: TransitionGraph,
+                       *, deadline: float | None = None, radius: int = 2,
+                       max_candidates: int = 30,
+                       ) -> tuple[dict[int, frozenset[Atom]], list[str]] | None:
+        """Objects and node valuations under which ``domain`` regenerates ``graph``.
+
+        Candidate valuations of node 0 come from a fixed-model solve on the ball of
+        ``radius`` around node 0; each is confirmed by exploring the model's state space
+        and checking the isomorphism. Returns None when no object count up to
+        ``max_objects`` works.
+        """
+        sub, complete = ball_subgraph(graph, radius)
+        label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
+        degree = _max_out_degree(graph)
+        max_k = max((len(a.parameters) for a in domain.actions), default=0)
+        bits = math.log2(max(len(graph.nodes), 1))
+        fluent_atoms = sum(1 for _ in domain.predicates)
+        for n in range(1, self.max_objects + 1):
+            if any(n ** max_k < d for d in degree.values()) or \
+                    fluent_atoms * n ** max((p.arity for p in domain.predicates), default=0) < bits:
+                continue
+            if deadline is not None and time.perf_counter() > deadline:
+                return None
+            programs = bound_facts(labels, len(domain.predicates), 2, max_k)
+            programs += graph_facts(GraphFacts(sub, 1, complete, (n, n)), label_ids)
+            programs += fixed_model_facts(domain, labels)
+            found = self._cegar_root(programs, labels, graph, domain, n, max_candidates,
+                                     deadline)
+            if found is not None:
+                return found
+        return None
+
+    def _cegar_root(self, programs, labels, graph, domain, n, max_candidates, deadline):
+        ctl = clingo.Control(["--opt-mode=ignore"])
+        ctl.load(encoding_path("strips.lp"))
+        ctl.load(encoding_path("fixed_model.lp"))
+        ctl.add("base", [], "\n".join(programs))
+        ctl.ground([("base", [])])
+        objects = [f"o{k}" for k in range(1, n + 1)]
+        for attempt in range(max_candidates):
+            if deadline is not None and time.perf_counter() > deadline:
+                return None
+            root: list = []
+
+            def on_model(model: clingo.Model, root: list = root) -> None:
+                root[:] = [s for s in model.symbols(shown=True)
+                           if s.name == "val" and s.arguments[1].number == 0]
+
+            result = ctl.solve(on_model=on_model)
+            if not result.satisfiable:
+                return None
+            decoded = decode_model(root, labels, domain.name)
+            s0 = decoded.node_states.get(1, {}).get(0, frozenset())
+            verdict = verify_abstraction(graph, domain, objects, {0: s0})
+            if verdict.ok:
+                return dict(verdict.valuations), objects
+            # exclude this root valuation and re-solve on the same grounding
+            chosen = {(s.arguments[2].number, s.arguments[3].number, s.arguments[4].number)
+                      for s in root}
+            body = ", ".join(f"val(1,0,{p},{a},{b})" for p, a, b in sorted(chosen)) or "#true"
+            part = f"cut{attempt}"
+            ctl.add(part, [], f":- {body}, #count {{ P,A,B : val(1,0,P,A,B) }} = {len(chosen)}.")
+            ctl.ground([(part, [])])
+        return None
+
+    # ------------------------------------------------------------------ diagnosis
+    def _no_model_error(self, learning, labels, bounds, tried, say) -> AbstractionError:
+        """Re-solve with droppable edges to name the transitions that do not fit."""
+        say("no model found; diagnosing which edges conflict")
+        label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
+        graph = learning[0]
+        n = bounds.num_objects or min(self.max_objects, max(2, len(graph.nodes)))
+        p = bounds.max_predicates or self.max_predicates
+        k = self.max_action_arity if bounds.max_action_arity is None else bounds.max_action_arity
+        programs = bound_facts(labels, p, bounds.max_predicate_arity, k)
+        programs += graph_facts(GraphFacts(graph, 1, None, (1, n)), label_ids)
+        out = _run_clingo(programs, [encoding_path("strips.lp"), encoding_path("soft_edges.lp")],
+                          labels, self.call_time_s * 2, self.optimize_time_s * 2,
+                          self.threads, self.domain_name)
+        conflicts = [(a, labels[lab - 1], b) for _, a, b, lab in out.drops]
+        what = (f"these edges cannot be explained together with the rest: {conflicts[:20]}"
+                if conflicts else "the solver could not isolate conflicting edges in time")
+        return AbstractionError(
+            f"no STRIPS model found for {[g.name for g in learning]} within the bounds "
+            f"tried ({len(tried)} configurations; last: {tried[-1] if tried else 'none'}); "
+            f"{what}. Check these transitions (annotation errors?) or raise the bounds / "
+            "time limit.", tried=tried, conflicts=conflicts)

@@ -1,0 +1,24 @@
+; Gripper: a robot with two grippers carries balls between two rooms (learner-strips
+; "gripper3ops"). Static predicates name the rooms, balls and grippers.
+(define (domain gripper)
+  (:requirements :strips :equality)
+  (:predicates
+    (room ?r)
+    (ball ?b)
+    (gripper ?g)
+    (at-robby ?r)
+    (at ?b ?r)
+    (free ?g)
+    (carry ?b ?g))
+  (:action move
+    :parameters (?from ?to)
+    :precondition (and (room ?from) (room ?to) (at-robby ?from) (not (= ?from ?to)))
+    :effect (and (at-robby ?to) (not (at-robby ?from))))
+  (:action pick
+    :parameters (?b ?r ?g)
+    :precondition (and (ball ?b) (room ?r) (gripper ?g) (at ?b ?r) (at-robby ?r) (free ?g))
+    :effect (and (carry ?b ?g) (not (at ?b ?r)) (not (free ?g))))
+  (:action drop
+    :parameters (?b ?r ?g)
+    :precondition (and (ball ?b) (room ?r) (gripper ?g) (carry ?b ?g) (at-robby ?r))
+    :effect (and (at ?b ?r) (free ?g) (not (carry ?b ?g)))))

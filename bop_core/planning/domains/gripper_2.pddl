@@ -1,0 +1,17 @@
+; 2 balls in room A, robot in room A; goal: all balls in room B.
+(define (problem gripper_2)
+  (:domain gripper)
+  (:objects rooma roomb left right ball1 ball2)
+  (:init
+    (room rooma)
+    (room roomb)
+    (gripper left)
+    (gripper right)
+    (ball ball1)
+    (ball ball2)
+    (at-robby rooma)
+    (free left)
+    (free right)
+    (at ball1 rooma)
+    (at ball2 rooma))
+  (:goal (and (at ball1 roomb) (at ball2 roomb))))

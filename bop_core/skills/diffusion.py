@@ -1,0 +1,572 @@
+"""Diffusion sub-policy ``pi_{i,j}``: a DDPM over control-reference displacements.
+
+Paper eqs. 3 (reverse process) and 15 (denoising objective). The policy models
+``p_theta(a_t | s~_t)`` where ``s~_t`` (``(d,)``) is the oracle's ego-centric observation
+(units and frames are those of the observation layout saved with the policy) and ``a_t``
+(``(m,)``) is a control-reference displacement (e.g. an end-effector ``Delta p`` in the
+end-effector frame: metres and radians, or the platform's own units).
+
+Inputs and outputs are min-max normalized to ``[-1, 1]`` with statistics fitted on the
+training data (saved with the weights). With ``horizon > 1`` the policy predicts an
+action chunk ``(horizon, m)`` and executes its first ``n_action_steps`` actions before
+sampling again (as Diffusion Policy and LeRobot do).
+
+The noise schedule (:class:`DDPMSchedule`)
+-----------------------------------------
+``K`` steps, squared-cosine ``alpha_bar`` (Nichol & Dhariwal 2021, the schedule Diffusion
+Policy uses): ``f(u) = cos^2(((u + 0.008) / 1.008) pi / 2)``,
+``beta_k = min(1 - f(k/K) / f((k-1)/K), 0.999)``, ``alpha_k = 1 - beta_k``,
+``alpha_bar_k = prod_{l<=k} alpha_l`` and ``alpha_bar_0 = 1``. The posterior variance of
+``q(a^(k-1) | a^(k), a^(0))`` is ``beta~_k = beta_k (1 - alpha_bar_{k-1}) / (1 -
+alpha_bar_k)`` (zero at ``k = 1``).
+
+Paper step ``k`` in ``1..K`` is array index ``k - 1`` everywhere in this module; the
+network is conditioned on ``k`` itself. Training (eq. 15) draws ``k ~ U{1..K}`` and
+``epsilon ~ N(0, I)`` and regresses ``epsilon`` from
+``sqrt(alpha_bar_k) a + sqrt(1 - alpha_bar_k) epsilon``. Sampling runs eq. 3 from
+``k = K`` down to ``1``::
+
+    a^(k-1) = (a^(k) - beta_k / sqrt(1 - alpha_bar_k) * eps_theta(a^(k), s~, k)) / sqrt(alpha_k)
+              + sigma_k z
+
+with ``sigma_k^2 = beta~_k`` (``variance="posterior"``, the default, as DDPM's
+"fixed small" and LeRobot's diffusion policy) or ``sigma_k^2 = beta_k`` (``"beta"``, eq. 3
+literally); no noise is added at ``k = 1``. With ``clip_sample`` (default) the same mean is
+computed through the predicted clean action ``a^_0 = (a^(k) - sqrt(1 - alpha_bar_k) eps) /
+sqrt(alpha_bar_k)`` clipped to the normalized range ``[-1, 1]``; without clipping both
+forms are identical.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from torch import nn
+from torch.nn import functional as F
+
+from bop_core.errors import PolicyError, PolicyFileError
+from bop_core.skills.serialization import (
+    MinMaxNormalizer,
+    TrainingHistory,
+    atomic_directory,
+    check_finite_array,
+    check_layout,
+    layout_as_dict,
+    layout_fingerprint,
+    load_state,
+    load_tensors,
+    read_manifest,
+    save_tensors,
+    split_prefixed,
+    training_progress,
+    write_json,
+)
+
+DIFFUSION_FORMAT = "bop.diffusion_sub_policy"
+DIFFUSION_FORMAT_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+
+
+class DDPMSchedule:
+    """The discrete DDPM schedule with ``steps`` = K denoising steps (see module doc).
+
+    Arrays (float64, shape ``(K,)``, index ``k - 1``): ``betas``, ``alphas``,
+    ``alphas_cumprod``, ``alphas_cumprod_prev`` (``alpha_bar_{k-1}``, 1 at ``k = 1``),
+    ``posterior_variance``.
+    """
+
+    def __init__(self, steps: int, max_beta: float = 0.999):
+        if steps < 1:
+            raise PolicyError(f"DDPMSchedule: steps must be >= 1, got {steps}")
+        self.steps = steps
+
+        def alpha_bar(u: float) -> float:
+            return math.cos((u + 0.008) / 1.008 * math.pi / 2.0) ** 2
+
+        self.betas = np.array([min(1.0 - alpha_bar((k + 1) / steps) / alpha_bar(k / steps),
+                                   max_beta) for k in range(steps)], dtype=np.float64)
+        self.alphas = 1.0 - self.betas
+        self.alphas_cumprod = np.cumprod(self.alphas)
+        self.alphas_cumprod_prev = np.concatenate([[1.0], self.alphas_cumprod[:-1]])
+        self.posterior_variance = (self.betas * (1.0 - self.alphas_cumprod_prev)
+                                   / (1.0 - self.alphas_cumprod))
+
+    def sigma(self, index: int, variance: Literal["posterior", "beta"]) -> float:
+        """Standard deviation of the noise added at step ``index + 1`` (0 at index 0)."""
+        if index == 0:
+            return 0.0
+        var = self.posterior_variance[index] if variance == "posterior" else self.betas[index]
+        return float(math.sqrt(var))
+
+    def add_noise(self, clean: torch.Tensor, noise: torch.Tensor,
+                  index: torch.Tensor) -> torch.Tensor:
+        """Forward process ``q(a^(k) | a^(0))`` for a batch: ``clean, noise (B, A)``,
+        ``index (B,)`` long (``k - 1``)."""
+        abar = torch.as_tensor(self.alphas_cumprod, dtype=clean.dtype,
+                               device=clean.device)[index].unsqueeze(-1)
+        return abar.sqrt() * clean + (1.0 - abar).sqrt() * noise
+
+    def reverse_step(self, sample: torch.Tensor, predicted_noise: torch.Tensor, index: int,
+                     noise: torch.Tensor | None, variance: Literal["posterior", "beta"],
+                     clip_sample: bool) -> torch.Tensor:
+        """One step of eq. 3 from paper step ``k = index + 1`` to ``k - 1``.
+
+        ``noise`` is the standard normal ``z`` (ignored at index 0; may be ``None``
+        there). ``clip_sample`` clips the predicted clean sample to ``[-1, 1]``.
+        """
+        beta = float(self.betas[index])
+        alpha = float(self.alphas[index])
+        abar = float(self.alphas_cumprod[index])
+        abar_prev = float(self.alphas_cumprod_prev[index])
+        if clip_sample:
+            clean = (sample - math.sqrt(1.0 - abar) * predicted_noise) / math.sqrt(abar)
+            clean = clean.clamp(-1.0, 1.0)
+            mean = (math.sqrt(abar_prev) * beta / (1.0 - abar)) * clean \
+                + (math.sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar)) * sample
+        else:
+            mean = (sample - beta / math.sqrt(1.0 - abar) * predicted_noise) / math.sqrt(alpha)
+        sigma = self.sigma(index, variance)
+        if sigma == 0.0 or noise is None:
+            return mean
+        return mean + sigma * noise
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    """Transformer-style sinusoidal embedding of the diffusion step ``k`` (``(B,)`` float)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        half = dim // 2
+        exponent = torch.arange(half, dtype=torch.float32) / max(half - 1, 1)
+        self.register_buffer("frequencies", torch.exp(-math.log(10000.0) * exponent),
+                             persistent=False)
+        self.dim = dim
+
+    def forward(self, step: torch.Tensor) -> torch.Tensor:
+        angles = step.unsqueeze(-1) * self.frequencies
+        emb = torch.cat([angles.sin(), angles.cos()], dim=-1)
+        if emb.shape[-1] < self.dim:
+            emb = torch.nn.functional.pad(emb, (0, self.dim - emb.shape[-1]))
+        return emb
+
+
+class FiLMResidualBlock(nn.Module):
+    """``x + W2 Mish(FiLM(Mish(W1 LN(x))))`` with ``FiLM(h) = h (1 + scale) + shift``.
+
+    ``scale`` and ``shift`` (``(B, width)`` each) come precomputed from the conditioning
+    (see :meth:`NoisePredictionNet.film_parameters`), so the denoising loop does not
+    recompute them. Functional calls keep per-step overhead low on CPU.
+    """
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width)
+        self.linear_in = nn.Linear(width, width)
+        self.linear_out = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        h = F.layer_norm(x, self.norm.normalized_shape, self.norm.weight, self.norm.bias)
+        h = F.mish(F.linear(h, self.linear_in.weight, self.linear_in.bias))
+        h = torch.addcmul(shift, h, scale + 1.0)
+        return x + F.linear(F.mish(h), self.linear_out.weight, self.linear_out.bias)
+
+
+class NoisePredictionNet(nn.Module):
+    """``eps_theta(a^(k), s~, k)``: an MLP of FiLM residual blocks conditioned on the
+    normalized observation and a sinusoidal embedding of ``k``.
+
+    ``forward(noisy_action (B, A), observation (B, d), step (B,) float) -> (B, A)`` where
+    ``A = horizon * action_dim`` (a flattened chunk). The conditioning (observation and
+    step -> per-block FiLM scale and shift) is :meth:`film_parameters`; the denoiser given
+    it is :meth:`denoise`.
+    """
+
+    def __init__(self, observation_dim: int, action_size: int, width: int, blocks: int,
+                 step_embedding_dim: int):
+        super().__init__()
+        self.width = width
+        self.step_embedding = nn.Sequential(
+            SinusoidalStepEmbedding(step_embedding_dim),
+            nn.Linear(step_embedding_dim, 2 * step_embedding_dim), nn.Mish(),
+            nn.Linear(2 * step_embedding_dim, step_embedding_dim))
+        self.condition = nn.Sequential(
+            nn.Linear(observation_dim + step_embedding_dim, width), nn.Mish(),
+            nn.Linear(width, width), nn.Mish())
+        self.film = nn.Linear(width, blocks * 2 * width)
+        self.input = nn.Linear(action_size, width)
+        self.blocks = nn.ModuleList(FiLMResidualBlock(width) for _ in range(blocks))
+        self.output_norm = nn.LayerNorm(width)
+        self.output = nn.Linear(width, action_size)
+
+    def film_parameters(self, observation: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """``(B, blocks * 2 * width)``: scale and shift of every block, block-major."""
+        condition = self.condition(torch.cat([observation, self.step_embedding(step)], -1))
+        return self.film(condition)
+
+    def denoise(self, noisy_action: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        h = F.linear(noisy_action, self.input.weight, self.input.bias)
+        w = self.width
+        for i, block in enumerate(self.blocks):
+            base = 2 * w * i
+            h = block(h, film[:, base:base + w], film[:, base + w:base + 2 * w])
+        h = F.layer_norm(h, self.output_norm.normalized_shape, self.output_norm.weight,
+                         self.output_norm.bias)
+        return F.linear(h, self.output.weight, self.output.bias)
+
+    def forward(self, noisy_action: torch.Tensor, observation: torch.Tensor,
+                step: torch.Tensor) -> torch.Tensor:
+        return self.denoise(noisy_action, self.film_parameters(observation, step))
+
+
+class DiffusionPolicyConfig(BaseModel):
+    """Hyperparameters of one diffusion sub-policy (saved in ``config.json``).
+
+    ``denoising_steps`` is K (10 for vehicles, 25 for arms in the paper); ``horizon`` the
+    predicted chunk length and ``n_action_steps`` how many of its actions are executed
+    before sampling again. Training length: ``epochs`` when set, else as many epochs as
+    give about ``training_steps`` optimizer steps (so the time does not grow with the
+    number of demonstrations; the defaults train 10 demonstrations in well under a minute
+    on one CPU core, see ``benchmarks/skills.py``).
+    ``layout`` is the oracle's observation layout (opaque JSON); its fingerprint is saved
+    and checked on load. ``sampling_seed`` seeds the policy's own sampling generator.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    denoising_steps: int = Field(10, ge=1, le=1000)
+    variance: Literal["posterior", "beta"] = "posterior"
+    clip_sample: bool = True
+    horizon: int = Field(1, ge=1)
+    n_action_steps: int = Field(1, ge=1)
+    hidden_dim: int = Field(128, ge=4)
+    n_blocks: int = Field(3, ge=1)
+    step_embedding_dim: int = Field(64, ge=4)
+    epochs: int | None = Field(None, ge=1)
+    training_steps: int = Field(1500, ge=1)
+    batch_size: int = Field(256, ge=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    weight_decay: float = Field(1e-6, ge=0)
+    sampling_seed: int = 0
+    layout: dict[str, Any] = {}
+
+    @field_validator("layout", mode="before")
+    @classmethod
+    def _layout_json(cls, value: Any) -> dict[str, Any]:
+        return layout_as_dict(value)
+
+    @model_validator(mode="after")
+    def _chunk_fits(self) -> DiffusionPolicyConfig:
+        if self.n_action_steps > self.horizon:
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) must not exceed horizon "
+                             f"({self.horizon})")
+        return self
+
+
+class DiffusionManifest(BaseModel):
+    """``config.json`` of a saved :class:`DiffusionSubPolicy`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["bop.diffusion_sub_policy"] = DIFFUSION_FORMAT
+    format_version: int = DIFFUSION_FORMAT_VERSION
+    config: DiffusionPolicyConfig
+    observation_dim: int = Field(ge=1)
+    action_dim: int = Field(ge=1)
+    layout_fingerprint: str
+    training: TrainingHistory | None = None
+
+
+def action_chunks(actions: np.ndarray, horizon: int) -> np.ndarray:
+    """``(T, m)`` actions of one episode -> ``(T, horizon, m)`` chunks ``a[t : t + horizon]``.
+
+    Chunks running past the episode end are padded by repeating the last action (as
+    LeRobot does for its action horizon).
+    """
+    acts = np.asarray(actions, dtype=np.float64)
+    if acts.ndim != 2 or len(acts) == 0:
+        raise PolicyError(f"action_chunks: actions must be a non-empty (T, m) array, got shape "
+                          f"{acts.shape}")
+    index = np.minimum(np.arange(len(acts))[:, None] + np.arange(horizon)[None, :],
+                       len(acts) - 1)
+    return acts[index]
+
+
+def chunk_episodes(observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
+                   horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Training pairs from several episodes: ``(sum T, d)`` observations and
+    ``(sum T, horizon, m)`` chunks that never cross an episode boundary."""
+    if len(observations) != len(actions) or not observations:
+        raise PolicyError(f"chunk_episodes: need as many observation as action arrays (and at "
+                          f"least one), got {len(observations)} and {len(actions)}")
+    obs_parts, chunk_parts = [], []
+    for i, (obs, act) in enumerate(zip(observations, actions, strict=True)):
+        if len(obs) != len(act):
+            raise PolicyError(f"chunk_episodes: episode {i} has {len(obs)} observations but "
+                              f"{len(act)} actions")
+        obs_parts.append(np.asarray(obs, dtype=np.float64))
+        chunk_parts.append(action_chunks(act, horizon))
+    return np.concatenate(obs_parts), np.concatenate(chunk_parts)
+
+
+class DiffusionSubPolicy:
+    """A diffusion sub-policy; a SkillPolicy (``reset``, ``select_action``, ``termination``).
+
+    The sub-policy carries no termination condition of its own: the skill automaton pairs
+    it with a :class:`~bop_core.skills.termination.TerminationPredictor`, and
+    :meth:`termination` returns 0.0.
+    """
+
+    def __init__(self, config: DiffusionPolicyConfig | None = None, *, device: str = "cpu"):
+        self.config = config or DiffusionPolicyConfig()
+        self.schedule = DDPMSchedule(self.config.denoising_steps)
+        self.device = torch.device(device)
+        self.network: NoisePredictionNet | None = None
+        self.observation_normalizer: MinMaxNormalizer | None = None
+        self.action_normalizer: MinMaxNormalizer | None = None
+        self.training_history: TrainingHistory | None = None
+        self.source: Path | None = None
+        self._generator = torch.Generator().manual_seed(self.config.sampling_seed)
+        self._queue: deque[np.ndarray] = deque()
+
+    # -- shape -------------------------------------------------------------------------
+    @property
+    def observation_dim(self) -> int | None:
+        return self.observation_normalizer.dim if self.observation_normalizer else None
+
+    @property
+    def action_dim(self) -> int | None:
+        return self.action_normalizer.dim if self.action_normalizer else None
+
+    @property
+    def is_fitted(self) -> bool:
+        return self.network is not None
+
+    def _where(self) -> str:
+        return f" (policy loaded from {self.source})" if self.source else ""
+
+    def _build_network(self, observation_dim: int, action_dim: int) -> NoisePredictionNet:
+        cfg = self.config
+        return NoisePredictionNet(observation_dim, cfg.horizon * action_dim, cfg.hidden_dim,
+                                  cfg.n_blocks, cfg.step_embedding_dim).to(self.device)
+
+    # -- training ----------------------------------------------------------------------
+    def fit(self, observations: np.ndarray, actions: np.ndarray, *, epochs: int | None = None,
+            seed: int = 0, progress: bool = False) -> TrainingHistory:
+        """Train on ``observations (N, d)`` and ``actions (N, m)`` (``horizon == 1``) or
+        chunks ``(N, horizon, m)`` (see :func:`chunk_episodes`) with eq. 15.
+
+        Same ``seed`` and data give the same weights. Re-fitting starts from scratch.
+        Raises :class:`PolicyError` on empty, non-finite or mismatched arrays.
+        """
+        where = "DiffusionSubPolicy.fit"
+        obs = check_finite_array("observations", observations, 2, where)
+        act = check_finite_array("actions", actions, (2, 3), where)
+        horizon = self.config.horizon
+        if act.ndim == 2:
+            if horizon != 1:
+                raise PolicyError(f"{where}: horizon is {horizon}, so 'actions' must be chunks "
+                                  f"(N, {horizon}, m); build them with chunk_episodes()")
+            act = act[:, None, :]
+        if act.shape[1] != horizon:
+            raise PolicyError(f"{where}: action chunks have length {act.shape[1]} but the "
+                              f"config's horizon is {horizon}")
+        if len(obs) != len(act):
+            raise PolicyError(f"{where}: {len(obs)} observations but {len(act)} actions; they "
+                              "must pair up row by row")
+        n_samples, obs_dim = obs.shape
+        action_dim = act.shape[2]
+        cfg = self.config
+        batches_per_epoch = math.ceil(n_samples / cfg.batch_size)
+        if epochs is None:
+            epochs = cfg.epochs or max(1, math.ceil(cfg.training_steps / batches_per_epoch))
+        if epochs < 1:
+            raise PolicyError(f"{where}: epochs must be >= 1, got {epochs}")
+
+        obs_norm = MinMaxNormalizer.fit(obs)
+        act_norm = MinMaxNormalizer.fit(act)
+        obs_t = torch.as_tensor(obs_norm.normalize(obs), dtype=torch.float32, device=self.device)
+        act_t = torch.as_tensor(act_norm.normalize(act).reshape(n_samples, -1),
+                                dtype=torch.float32, device=self.device)
+        total_steps = epochs * batches_per_epoch
+        losses: list[float] = []
+        start = time.perf_counter()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            generator = torch.Generator().manual_seed(seed)
+            network = self._build_network(obs_dim, action_dim)
+            optimizer = torch.optim.AdamW(network.parameters(), lr=cfg.learning_rate,
+                                          weight_decay=cfg.weight_decay)
+            scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+                optimizer, T_max=total_steps, eta_min=cfg.learning_rate * 0.05)
+            network.train()
+            epoch_iter = training_progress(range(epochs), progress, "diffusion sub-policy")
+            for _ in epoch_iter:
+                order = torch.randperm(n_samples, generator=generator).to(self.device)
+                total = 0.0
+                for b in range(batches_per_epoch):
+                    idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+                    clean = act_t[idx]
+                    k_index = torch.randint(0, self.schedule.steps, (len(idx),),
+                                            generator=generator).to(self.device)
+                    noise = torch.randn(clean.shape, generator=generator).to(self.device)
+                    noisy = self.schedule.add_noise(clean, noise, k_index)
+                    predicted = network(noisy, obs_t[idx], (k_index + 1).float())
+                    loss = torch.nn.functional.mse_loss(predicted, noise)
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    scheduler.step()
+                    total += float(loss.detach()) * len(idx)
+                losses.append(total / n_samples)
+                if hasattr(epoch_iter, "set_postfix"):
+                    epoch_iter.set_postfix(loss=f"{losses[-1]:.4f}")
+        network.eval()
+        self.network = network
+        self.observation_normalizer, self.action_normalizer = obs_norm, act_norm
+        self.training_history = TrainingHistory(
+            epoch_losses=losses, steps=total_steps, samples=n_samples,
+            seconds=time.perf_counter() - start, seed=seed)
+        self.reset()
+        return self.training_history
+
+    # -- sampling ----------------------------------------------------------------------
+    def sample(self, observations: np.ndarray,
+               generator: torch.Generator | int | None = None) -> np.ndarray:
+        """Sample action chunks by the reverse process (eq. 3).
+
+        ``observations`` ``(d,)`` -> ``(horizon, m)``; ``(B, d)`` -> ``(B, horizon, m)``, in
+        the units of the training actions. ``generator``: a ``torch.Generator``, an int
+        seed, or ``None`` for the policy's own generator (seeded by
+        ``config.sampling_seed``; successive calls continue its stream).
+        """
+        network, obs_norm, act_norm = self._require_fitted()
+        where = "DiffusionSubPolicy.sample"
+        obs = check_finite_array("observation", observations, (1, 2), where)
+        single = obs.ndim == 1
+        obs2 = obs[None, :] if single else obs
+        if obs2.shape[1] != obs_norm.dim:
+            raise PolicyError(
+                f"{where}: observation has {obs2.shape[1]} values but the policy was trained "
+                f"on {obs_norm.dim}{self._where()}; build the observation with the oracle "
+                "layout the policy was saved with")
+        if isinstance(generator, int):
+            generator = torch.Generator().manual_seed(generator)
+        elif generator is None:
+            generator = self._generator
+        batch = obs2.shape[0]
+        size = self.config.horizon * act_norm.dim
+        cfg = self.config
+        with torch.inference_mode():
+            obs_t = torch.as_tensor(obs_norm.normalize(obs2), dtype=torch.float32,
+                                    device=self.device)
+            steps = self.schedule.steps
+            # Conditioning of every step at once: (K * B) rows, step-major.
+            films = network.film_parameters(
+                obs_t.repeat(steps, 1),
+                torch.arange(1, steps + 1, dtype=torch.float32,
+                             device=self.device).repeat_interleave(batch),
+            ).reshape(steps, batch, -1)
+            sample = torch.randn((batch, size), generator=generator).to(self.device)
+            for index in reversed(range(steps)):
+                predicted = network.denoise(sample, films[index])
+                noise = (torch.randn((batch, size), generator=generator).to(self.device)
+                         if index > 0 else None)
+                sample = self.schedule.reverse_step(sample, predicted, index, noise,
+                                                    cfg.variance, cfg.clip_sample)
+        chunks = act_norm.unnormalize(
+            sample.cpu().numpy().astype(np.float64).reshape(batch, cfg.horizon, -1))
+        return chunks[0] if single else chunks
+
+    def _require_fitted(self) -> tuple[NoisePredictionNet, MinMaxNormalizer, MinMaxNormalizer]:
+        if self.network is None or self.observation_normalizer is None \
+                or self.action_normalizer is None:
+            raise PolicyError("DiffusionSubPolicy: the policy is not trained; call fit() or "
+                              "DiffusionSubPolicy.load()")
+        return self.network, self.observation_normalizer, self.action_normalizer
+
+    def seed_sampling(self, seed: int) -> None:
+        """Restart the policy's own sampling generator from ``seed``."""
+        self._generator = torch.Generator().manual_seed(seed)
+
+    # -- SkillPolicy -------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget queued actions of the current chunk (call at the start of each phase)."""
+        self._queue.clear()
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        """The next control-reference displacement ``(m,)`` for observation ``(d,)``."""
+        if not self._queue:
+            chunk = self.sample(np.asarray(obs))
+            self._queue.extend(chunk[:self.config.n_action_steps])
+        return self._queue.popleft()
+
+    def termination(self, history: np.ndarray) -> float:
+        """Always 0.0: termination is learned separately (TerminationPredictor)."""
+        return 0.0
+
+    # -- files -------------------------------------------------------------------------
+    def save(self, directory: str | Path) -> Path:
+        """Write ``config.json`` and ``model.safetensors`` to ``directory`` (atomically)."""
+        network, obs_norm, act_norm = self._require_fitted()
+        manifest = DiffusionManifest(
+            config=self.config, observation_dim=obs_norm.dim, action_dim=act_norm.dim,
+            layout_fingerprint=layout_fingerprint(self.config.layout),
+            training=self.training_history)
+        tensors: dict[str, Any] = {f"network.{k}": v for k, v in network.state_dict().items()}
+        tensors.update(obs_norm.to_tensors("normalizer.observation"))
+        tensors.update(act_norm.to_tensors("normalizer.action"))
+        directory = Path(directory)
+        with atomic_directory(directory) as tmp:
+            save_tensors(tmp / WEIGHTS_FILE, tensors, {"format": DIFFUSION_FORMAT})
+            write_json(tmp / CONFIG_FILE, manifest)
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path, *, expected_layout: Any = None,
+             device: str = "cpu") -> DiffusionSubPolicy:
+        """Load a policy written by :meth:`save`.
+
+        ``expected_layout`` (the oracle layout the caller will build observations with)
+        must have the saved fingerprint. Raises :class:`PolicyFileError` for a missing or
+        corrupt file, a layout mismatch or weights that do not fit the saved config.
+        """
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise PolicyFileError("policy directory does not exist", source=directory)
+        config_path = directory / CONFIG_FILE
+        manifest = read_manifest(config_path, DiffusionManifest, DIFFUSION_FORMAT)
+        if manifest.format_version != DIFFUSION_FORMAT_VERSION:
+            raise PolicyFileError(
+                f"field 'format_version' is {manifest.format_version}, this version reads "
+                f"{DIFFUSION_FORMAT_VERSION}; re-save the policy", source=config_path)
+        check_layout(manifest.config.layout, manifest.layout_fingerprint, expected_layout,
+                     config_path)
+        weights_path = directory / WEIGHTS_FILE
+        tensors = load_tensors(weights_path)
+        policy = cls(manifest.config, device=device)
+        network = policy._build_network(manifest.observation_dim, manifest.action_dim)
+        load_state(network, split_prefixed(tensors, "network"), weights_path)
+        network.eval()
+        obs_norm = MinMaxNormalizer.from_tensors(tensors, "normalizer.observation",
+                                                 weights_path)
+        act_norm = MinMaxNormalizer.from_tensors(tensors, "normalizer.action", weights_path)
+        if obs_norm.dim != manifest.observation_dim or act_norm.dim != manifest.action_dim:
+            raise PolicyFileError(
+                f"normalization statistics have sizes {obs_norm.dim}/{act_norm.dim} but "
+                f"config.json says observation_dim={manifest.observation_dim}, action_dim="
+                f"{manifest.action_dim}; re-save the policy", source=weights_path)
+        policy.network = network
+        policy.observation_normalizer, policy.action_normalizer = obs_norm, act_norm
+        policy.training_history = manifest.training
+        policy.source = directory
+        return policy
+
