@@ -18,8 +18,10 @@ after arrival, which is the breakpoint):
   L = 3, 4 heads) and milliseconds per ``probability`` call on a full window;
 - closed-loop success of the learned one-phase skill automaton on held-out starts, and
   termination precision / recall within the delta-window on held-out demonstrations;
-- peak memory: ``tracemalloc`` (Python-heap allocations only; torch's tensor storage is
-  not traced) and ``ru_maxrss`` (the whole process, including torch).
+- peak memory: ``tracemalloc`` while re-training the K = 10 sub-policy and running it
+  (Python-heap allocations only; torch's tensor storage is not traced; measured in a
+  separate pass because tracing slows every timing above) and ``ru_maxrss`` (the whole
+  process, including torch).
 
 By default torch uses one thread (``--threads 1``) so numbers are stable on a shared
 machine; pass ``--threads N`` to use more.
@@ -37,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-APPROACH_GAIN = 0.05  # 1/step: fraction of the remaining offset commanded per step
+APPROACH_GAIN = 0.3  # 1/step: fraction of the remaining offset commanded per step
 MAX_STEP = 0.02  # m (or rad) per step: saturation of the expert's displacement
 ARRIVAL = 0.01  # m: the approach ends when the position offset is below this
 DWELL_STEPS = 20  # steps the expert holds still after arrival
@@ -100,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="CI size: a few training steps (figures not representative)")
     args = parser.parse_args(argv)
 
-    tracemalloc.start()
     import torch
 
     from bop_core.skills import (
@@ -183,8 +184,15 @@ def main(argv: list[str] | None = None) -> int:
                  f"{fired}/{args.held_out}"))
     rows.append(("automaton: median final offset, m", f"{statistics.median(errors):.4f}"))
 
+    tracemalloc.start()
+    traced = DiffusionSubPolicy(policies[10].config)
+    traced.fit(obs, act, seed=args.seed)
+    for row in held_out[0].observations[:100]:
+        traced.select_action(row)
     _, peak = tracemalloc.get_traced_memory()
-    rows.append(("peak memory, tracemalloc (Python heap), MiB", f"{peak / 2**20:.1f}"))
+    tracemalloc.stop()
+    rows.append(("peak memory, tracemalloc (Python heap, fit + 100 actions), MiB",
+                 f"{peak / 2**20:.1f}"))
     rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rows.append(("peak memory, ru_maxrss (process), MiB", f"{rss_kib / 1024:.1f}"))
 

@@ -208,7 +208,7 @@ def arc_length_fractions(stack: np.ndarray) -> np.ndarray:
         rotations = Rotation.from_matrix(stack[:, :3, :3])
         steps = (rotations[:-1].inv() * rotations[1:]).magnitude()
         if steps.sum() <= ZERO_ANGLE:
-            steps = np.zeros(count - 1)
+            steps = np.ones(count - 1)
     cumulative = np.concatenate([[0.0], np.cumsum(steps)])
     return cumulative / cumulative[-1]
 

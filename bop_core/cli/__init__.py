@@ -53,7 +53,7 @@ def cli() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: framework errors become one clear line and exit status 2."""
     try:
-        cli.main(args=argv, standalone_mode=False)
+        status = cli.main(args=argv, standalone_mode=False)
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except click.ClickException as exc:
@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     except BopError as exc:
         click.echo(f"error: {exc}", err=True)
         return 2
-    return 0
+    # with standalone_mode=False click returns ctx.exit(code)'s code instead of raising
+    return status if isinstance(status, int) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

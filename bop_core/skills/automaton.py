@@ -8,15 +8,19 @@ when the last phase terminates. The automaton is itself a SkillPolicy:
   records ``obs`` in the phase history;
 - ``termination(history)`` evaluates the active phase's ``beta`` on the rows of the
   phase (the last ``phase_step`` rows of ``history``, or the automaton's own record when
-  ``history`` is ``None``), moves on to the next phase when it reaches the phase's
-  threshold, and returns that probability ("the current phase's probability").
+  ``history`` is ``None``) and moves on to the next phase when it reaches the phase's
+  threshold. It returns the probability of the phase that is current after that step:
+  when a non-final phase fires, the freshly entered phase has not acted yet and 0.0 is
+  returned; when the final phase fires, its probability (``>= tau``) is returned and
+  :attr:`SkillAutomaton.done` is set. So ``termination >= tau`` means "the operator is
+  complete", as for any other SkillPolicy, and one executor loop drives all of them
+  (Algorithm 1): ``obs -> select_action -> apply -> termination(H_t)``. The firing
+  probability of every phase is kept in :attr:`SkillAutomaton.step_log`.
 
-So one executor loop drives any SkillPolicy (Algorithm 1): ``obs -> select_action ->
-apply -> termination(H_t)``; the operator is complete when :attr:`SkillAutomaton.done` is
-true (for a one-phase automaton: when ``termination >= threshold``).
 :attr:`SkillAutomaton.timed_out` says a phase used up its step limit without its
 termination firing; the automaton then stops (``done``) so the executor can recover or
-replan. Each phase history starts empty and is left-padded by the predictor.
+replan (check ``done`` / ``timed_out``; further ``select_action`` calls raise). Each phase
+history starts empty and is left-padded by the predictor.
 """
 
 from __future__ import annotations
@@ -207,10 +211,11 @@ class SkillAutomaton:
     def termination(self, history: np.ndarray | None = None) -> float:
         """``beta_j`` of the active phase on its history; advances / finishes on firing.
 
-        ``history`` is the operator history ``(t, d)`` since ``reset`` (rows oldest first,
+        ``history`` is the operator history ``(t, d)`` (the most recent rows, oldest first,
         possibly one newer observation than the last ``select_action``); its last
-        ``phase_step`` rows are the phase history. Returns 0.0 before the phase acted and
-        the last probability once ``done``.
+        ``phase_step`` rows are the phase history. Returns the current phase's probability
+        after the transition (see the module doc): 0.0 right after moving to a new phase
+        and before the phase acted, the final phase's probability once ``done``.
         """
         if self._done:
             return self._last_probability
@@ -237,6 +242,8 @@ class SkillAutomaton:
             else:
                 info.event = "advanced"
                 self._enter(self._phase + 1)
+                self._last_probability = 0.0
+                return 0.0
         elif steps >= phase.max_steps:
             self._time_out()
         return probability

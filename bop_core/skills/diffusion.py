@@ -127,17 +127,19 @@ class DDPMSchedule:
         alpha = float(self.alphas[index])
         abar = float(self.alphas_cumprod[index])
         abar_prev = float(self.alphas_cumprod_prev[index])
+        # Fused, in-place arithmetic on fresh tensors: few kernel launches per step on CPU.
         if clip_sample:
-            clean = (sample - math.sqrt(1.0 - abar) * predicted_noise) / math.sqrt(abar)
-            clean = clean.clamp(-1.0, 1.0)
-            mean = (math.sqrt(abar_prev) * beta / (1.0 - abar)) * clean \
-                + (math.sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar)) * sample
+            clean = torch.add(sample, predicted_noise, alpha=-math.sqrt(1.0 - abar))
+            clean = clean.mul_(1.0 / math.sqrt(abar)).clamp_(-1.0, 1.0)
+            mean = clean.mul_(math.sqrt(abar_prev) * beta / (1.0 - abar)).add_(
+                sample, alpha=math.sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar))
         else:
-            mean = (sample - beta / math.sqrt(1.0 - abar) * predicted_noise) / math.sqrt(alpha)
+            mean = torch.add(sample, predicted_noise, alpha=-beta / math.sqrt(1.0 - abar))
+            mean = mean.mul_(1.0 / math.sqrt(alpha))
         sigma = self.sigma(index, variance)
         if sigma == 0.0 or noise is None:
             return mean
-        return mean + sigma * noise
+        return mean.add_(noise, alpha=sigma)
 
 
 class SinusoidalStepEmbedding(nn.Module):
@@ -160,11 +162,11 @@ class SinusoidalStepEmbedding(nn.Module):
 
 
 class FiLMResidualBlock(nn.Module):
-    """``x + W2 Mish(FiLM(Mish(W1 LN(x))))`` with ``FiLM(h) = h (1 + scale) + shift``.
+    """``x + W2 Mish(FiLM(Mish(W1 LN(x))))`` with ``FiLM(h) = h * gain + shift``.
 
-    ``scale`` and ``shift`` (``(B, width)`` each) come precomputed from the conditioning
-    (see :meth:`NoisePredictionNet.film_parameters`), so the denoising loop does not
-    recompute them. Functional calls keep per-step overhead low on CPU.
+    ``gain = 1 + scale`` and ``shift`` (``(B, width)`` each) come precomputed from the
+    conditioning (see :meth:`NoisePredictionNet.film_parameters`), so the denoising loop
+    does not recompute them. Functional calls keep per-step overhead low on CPU.
     """
 
     def __init__(self, width: int):
@@ -173,10 +175,10 @@ class FiLMResidualBlock(nn.Module):
         self.linear_in = nn.Linear(width, width)
         self.linear_out = nn.Linear(width, width)
 
-    def forward(self, x: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, gain: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
         h = F.layer_norm(x, self.norm.normalized_shape, self.norm.weight, self.norm.bias)
         h = F.mish(F.linear(h, self.linear_in.weight, self.linear_in.bias))
-        h = torch.addcmul(shift, h, scale + 1.0)
+        h = torch.addcmul(shift, h, gain)
         return x + F.linear(F.mish(h), self.linear_out.weight, self.linear_out.bias)
 
 
@@ -206,18 +208,21 @@ class NoisePredictionNet(nn.Module):
         self.blocks = nn.ModuleList(FiLMResidualBlock(width) for _ in range(blocks))
         self.output_norm = nn.LayerNorm(width)
         self.output = nn.Linear(width, action_size)
+        offset = torch.zeros(blocks, 2, width)
+        offset[:, 0, :] = 1.0
+        self.register_buffer("gain_offset", offset.reshape(-1), persistent=False)
 
     def film_parameters(self, observation: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-        """``(B, blocks * 2 * width)``: scale and shift of every block, block-major."""
+        """``(B, blocks * 2 * width)``: ``gain = 1 + scale`` then ``shift`` of every block,
+        block-major."""
         condition = self.condition(torch.cat([observation, self.step_embedding(step)], -1))
-        return self.film(condition)
+        return self.film(condition) + self.gain_offset
 
     def denoise(self, noisy_action: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
         h = F.linear(noisy_action, self.input.weight, self.input.bias)
-        w = self.width
+        parts = film.split(self.width, dim=-1)
         for i, block in enumerate(self.blocks):
-            base = 2 * w * i
-            h = block(h, film[:, base:base + w], film[:, base + w:base + 2 * w])
+            h = block(h, parts[2 * i], parts[2 * i + 1])
         h = F.layer_norm(h, self.output_norm.normalized_shape, self.output_norm.weight,
                          self.output_norm.bias)
         return F.linear(h, self.output.weight, self.output.bias)
@@ -470,10 +475,10 @@ class DiffusionSubPolicy:
                                     device=self.device)
             steps = self.schedule.steps
             # Conditioning of every step at once: (K * B) rows, step-major.
+            step_values = torch.arange(1, steps + 1, dtype=torch.float32, device=self.device)
             films = network.film_parameters(
-                obs_t.repeat(steps, 1),
-                torch.arange(1, steps + 1, dtype=torch.float32,
-                             device=self.device).repeat_interleave(batch),
+                obs_t.unsqueeze(0).expand(steps, batch, -1).reshape(steps * batch, -1),
+                step_values.unsqueeze(1).expand(steps, batch).reshape(-1),
             ).reshape(steps, batch, -1)
             sample = torch.randn((batch, size), generator=generator).to(self.device)
             for index in reversed(range(steps)):
@@ -505,7 +510,8 @@ class DiffusionSubPolicy:
     def select_action(self, obs: np.ndarray) -> np.ndarray:
         """The next control-reference displacement ``(m,)`` for observation ``(d,)``."""
         if not self._queue:
-            chunk = self.sample(np.asarray(obs))
+            chunk = self.sample(check_finite_array("observation", obs, 1,
+                                                   "DiffusionSubPolicy.select_action"))
             self._queue.extend(chunk[:self.config.n_action_steps])
         return self._queue.popleft()
 

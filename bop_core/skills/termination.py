@@ -140,17 +140,17 @@ class TerminationTransformer(nn.Module):
 
 def termination_labels(length: int, breakpoints: Sequence[int], delta: int) -> np.ndarray:
     """``y_t`` (``(length,)`` float 0/1): 1 within the ``delta``-step window centred on
-    each breakpoint, i.e. ``t`` in ``[b - delta // 2, b - delta // 2 + delta)``, clipped to
-    the sequence."""
+    each breakpoint, i.e. ``t`` in ``[b - delta // 2, b - delta // 2 + delta)``, shifted
+    inwards where it would leave the sequence so every window holds ``min(delta, length)``
+    steps (the convention of ``bop_core.segmentation``)."""
     if length < 1 or delta < 1:
         raise PolicyError(f"termination_labels: need length >= 1 and delta >= 1, got "
                           f"{length} and {delta}")
     labels = np.zeros(length, dtype=np.float64)
+    width = min(delta, length)
     for b in breakpoints:
-        lo = max(int(b) - delta // 2, 0)
-        hi = min(int(b) - delta // 2 + delta, length)
-        if hi > lo:
-            labels[lo:hi] = 1.0
+        lo = min(max(int(b) - delta // 2, 0), length - width)
+        labels[lo:lo + width] = 1.0
     return labels
 
 
@@ -158,12 +158,13 @@ def phase_termination_sequence(observations: np.ndarray, breakpoints: Sequence[i
                                phase: int, delta: int) -> tuple[np.ndarray, np.ndarray]:
     """Training sequence ``(obs, labels)`` of phase ``phase`` of one demonstration.
 
-    ``breakpoints`` are the interior change points ``0 < t_1 < ... < t_{J-1} < T`` that
-    split the demonstration ``observations (T, d)`` into ``J`` phases; phase ``j`` runs
-    from ``t_j`` (``t_0 = 0``) and ends at ``t_{j+1}`` (the last phase ends at ``T - 1``).
-    The sequence starts at the phase start (the automaton feeds each phase its own
-    history) and runs ``delta - delta // 2`` steps past the phase end so the whole label
-    window is seen; labels mark the window around the phase end.
+    ``breakpoints`` are the interior change points ``0 < t_1 < ... < t_{J-1} < T`` (the
+    first sample of each new phase, as ``bop_core.segmentation`` gives them) that split
+    the demonstration ``observations (T, d)`` into half-open phases ``[t_j, t_{j+1})``
+    with ``t_0 = 0`` and ``t_J = T``. The sequence starts at the phase start (the automaton
+    feeds each phase its own history) and runs ``delta - delta // 2`` steps past the phase
+    end, where the demonstration allows, so the whole label window is seen; the labels
+    mark the ``delta``-window centred on the phase end.
     """
     obs = np.asarray(observations, dtype=np.float64)
     bounds = [int(b) for b in breakpoints]
@@ -177,7 +178,7 @@ def phase_termination_sequence(observations: np.ndarray, breakpoints: Sequence[i
         raise PolicyError(f"phase_termination_sequence: phase {phase} does not exist; the "
                           f"breakpoints give {len(bounds) + 1} phases")
     start = 0 if phase == 0 else bounds[phase - 1]
-    end = bounds[phase] if phase < len(bounds) else len(obs) - 1
+    end = bounds[phase] if phase < len(bounds) else len(obs)
     stop = min(len(obs), end + delta - delta // 2)
     segment = obs[start:stop]
     return segment, termination_labels(len(segment), [end - start], delta)

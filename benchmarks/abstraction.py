@@ -1,0 +1,102 @@
+"""Abstraction-solver benchmark: learn on small graphs, verify on larger ones.
+
+For every graph family of ``../shared/graphs`` (and the paper's forklift domain) the
+model is learned on the smallest instance and verified on the larger ones; a larger
+instance that refutes the model joins the learning set. Prints one row per graph:
+nodes, edges, the bounds of the model found, seconds to the first and the best model,
+peak memory. Also times planning the paper's 8-operator forklift task (including process
+start) with ``bop plan``.
+
+    .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from bop_core.abstraction.solver import ASPAbstractionSolver
+from bop_core.graph.io import read_graph
+from bop_core.planning.state_space import forklift_state_graph
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "graphs"
+
+
+def families(directory: Path) -> dict[str, list]:
+    out = defaultdict(list)
+    for path in sorted(directory.glob("*.lp")):
+        family = re.sub(r"_[^_]+$", "", path.stem)
+        out[family].append(read_graph(path))
+    for graphs in out.values():
+        graphs.sort(key=lambda g: (len(g.nodes), len(g.edges)))
+    return dict(out)
+
+
+def peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--graphs", type=Path, default=SHARED)
+    parser.add_argument("--time-limit", type=float, default=120.0)
+    parser.add_argument("--only", default=None, help="run only families matching this regex")
+    args = parser.parse_args()
+    fams = families(args.graphs) if args.graphs.exists() else {}
+    forklift, _ = forklift_state_graph()
+    forklift.name = "forklift_2p2l"
+    fams = {"forklift": [forklift], **fams}
+    header = (f"{'graph':<18}{'nodes':>6}{'edges':>6}  {'role':<8}{'objects':>8}{'preds':>6}"
+              f"{'arities':>9}  {'first s':>8}{'best s':>8}{'total s':>8}{'peak MiB':>9}  ok")
+    print(header)
+    print("-" * len(header))
+    failures = 0
+    for family, graphs in fams.items():
+        if args.only and not re.search(args.only, family):
+            continue
+        solver = ASPAbstractionSolver()
+        start = time.perf_counter()
+        try:
+            ab = solver.solve([graphs[0]], verify_graphs=graphs[1:],
+                              time_limit_s=args.time_limit)
+        except Exception as exc:  # report and go on with the next family
+            failures += 1
+            print(f"{graphs[0].name:<18}{len(graphs[0].nodes):>6}{len(graphs[0].edges):>6}  "
+                  f"FAILED: {str(exc)[:200]}")
+            continue
+        total = time.perf_counter() - start
+        st = ab.stats
+        arities = ",".join(str(len(a.parameters)) for a in ab.domain.actions)
+        for g in graphs:
+            role = "learn" if g.name in st["learned_on"] else "verify"
+            objs = len(st["graph_objects"].get(g.name, []))
+            print(f"{g.name:<18}{len(g.nodes):>6}{len(g.edges):>6}  {role:<8}{objs:>8}"
+                  f"{len(ab.domain.predicates):>6}{arities:>9}  {st['first_model_s']:>8.2f}"
+                  f"{st['best_model_s']:>8.2f}{total:>8.2f}{peak_mib():>9.0f}  yes")
+    # planning the 8-operator task, process start included
+    with tempfile.TemporaryDirectory() as tmp:
+        from importlib import resources
+        domains = resources.files("bop_core.planning") / "domains"
+        bop = Path(sys.executable).with_name("bop")
+        cmd = [str(bop), "plan", str(domains / "forklift.pddl"),
+               str(domains / "forklift_long_horizon.pddl"), "--no-write"]
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+            best = min(best, time.perf_counter() - t0)
+        steps = [ln for ln in done.stdout.splitlines() if ln.strip().startswith("(")]
+        print(f"\nplan forklift_long_horizon: {len(steps)} operators, {best:.3f} s best of 3 "
+              f"(process start included), exit {done.returncode}")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
