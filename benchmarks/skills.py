@@ -16,8 +16,10 @@ after arrival, which is the breakpoint):
 - milliseconds per ``select_action`` at K = 10 and K = 25 (batch 1, no action chunking);
 - seconds to train the termination predictor at the paper's size (W = 50, d_h = 128,
   L = 3, 4 heads) and milliseconds per ``probability`` call on a full window;
-- closed-loop success of the learned one-phase skill automaton on held-out starts, and
-  termination precision / recall within the delta-window on held-out demonstrations;
+- closed-loop success of the learned one-phase skill automaton on held-out starts
+  (terminated by its predictor within the distance the expert covers in the half label
+  window before arrival, ``SUCCESS_RADIUS``), and termination precision / recall within
+  the delta-window on held-out demonstrations;
 - peak memory: ``tracemalloc`` while re-training the K = 10 sub-policy and running it
   (Python-heap allocations only; torch's tensor storage is not traced; measured in a
   separate pass because tracing slows every timing above) and ``ru_maxrss`` (the whole
@@ -40,10 +42,14 @@ from dataclasses import dataclass
 import numpy as np
 
 APPROACH_GAIN = 0.3  # 1/step: fraction of the remaining offset commanded per step
-MAX_STEP = 0.02  # m (or rad) per step: saturation of the expert's displacement
+MAX_STEP = 0.005  # m (or rad) per step: saturation of the expert's displacement
 ARRIVAL = 0.01  # m: the approach ends when the position offset is below this
 DWELL_STEPS = 20  # steps the expert holds still after arrival
 DELTA = 10  # label window of the termination predictor, steps
+# Success radius of the closed-loop check: the labels are centred on the arrival, so the
+# predictor is taught to fire up to DELTA // 2 steps early, when the expert is still up to
+# DELTA // 2 saturated steps (MAX_STEP on each of 3 axes) away from the arrival radius.
+SUCCESS_RADIUS = ARRIVAL + (DELTA // 2) * MAX_STEP * 3 ** 0.5 + 0.005
 
 
 @dataclass
@@ -138,11 +144,12 @@ def main(argv: list[str] | None = None) -> int:
         policy = DiffusionSubPolicy(config)
         history = policy.fit(obs, act, seed=args.seed)
         policies[k] = policy
-        rows.append((f"diffusion K={k}: training seconds ({history.steps} steps)",
+        rows.append((f"diffusion K={k}: training seconds ({history.steps} steps; target < 60)",
                      f"{history.seconds:.1f}"))
     for k, policy in policies.items():
         ms = time_calls(policy.select_action, held_out[0].observations[0], 200)
-        rows.append((f"diffusion K={k}: ms per action", f"{ms:.2f}"))
+        target = "; target < 5" if k == 10 else ""
+        rows.append((f"diffusion K={k}: ms per action (median{target})", f"{ms:.2f}"))
 
     term_config = TerminationConfig(delta=DELTA, layout={"benchmark": "reach"},
                                     **({"training_steps": termination_steps}
@@ -154,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     rows.append((f"termination (W=50, d_h=128, L=3): training seconds "
                  f"({term_history.steps} steps)", f"{term_history.seconds:.1f}"))
     window = held_out[0].observations[:50]
-    rows.append(("termination: ms per call (full window)",
+    rows.append(("termination: ms per call (full window, median)",
                  f"{time_calls(predictor.probability, window, 200):.2f}"))
     score = evaluate_termination(predictor, [d.observations for d in held_out],
                                  [[d.arrival] for d in held_out], DELTA)
@@ -176,9 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         error = float(np.linalg.norm(relative[:3]))
         errors.append(error)
         fired += not automaton.timed_out
-        successes += error < 3 * ARRIVAL and not automaton.timed_out
+        successes += error < SUCCESS_RADIUS and not automaton.timed_out
     rows.append((f"automaton K=10 on {args.held_out} held-out starts: success "
-                 f"(|offset| < {3 * ARRIVAL:.2f} m at termination)",
+                 f"(|offset| < {SUCCESS_RADIUS:.3f} m at termination)",
                  f"{successes}/{args.held_out}"))
     rows.append(("automaton: terminated by predictor (not by step limit)",
                  f"{fired}/{args.held_out}"))

@@ -101,7 +101,8 @@ class Action(BaseModel):
         """Successor of ``state`` under this action bound by ``binding``; None if inapplicable."""
         if not self._bind(self.preconditions, binding) <= state:
             return None
-        return (state - self._bind(self.del_effects, binding)) | self._bind(self.add_effects, binding)
+        removed = self._bind(self.del_effects, binding)
+        return (state - removed) | self._bind(self.add_effects, binding)
 
 
 class Domain(BaseModel):
@@ -119,7 +120,8 @@ class Domain(BaseModel):
         raise PDDLError(f"domain {self.name!r} has no action {name!r}; "
                         f"it has {[a.name for a in self.actions]}")
 
-    def successors(self, state: State, objects: Iterable[str]) -> Iterator[tuple[GroundAction, State]]:
+    def successors(self, state: State, objects: Iterable[str]
+                   ) -> Iterator[tuple[GroundAction, State]]:
         """Every applicable ground action in ``state`` with its successor state."""
         objs = list(objects)
         for action in self.actions:

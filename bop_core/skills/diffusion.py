@@ -240,7 +240,8 @@ class DiffusionPolicyConfig(BaseModel):
     before sampling again. Training length: ``epochs`` when set, else as many epochs as
     give about ``training_steps`` optimizer steps (so the time does not grow with the
     number of demonstrations; the defaults train 10 demonstrations in well under a minute
-    on one CPU core, see ``benchmarks/skills.py``).
+    on one CPU core, see ``benchmarks/skills.py``). The optimizer is AdamW with the
+    learning rate decayed along a cosine to 5 % of ``learning_rate`` over the run.
     ``layout`` is the oracle's observation layout (opaque JSON); its fingerprint is saved
     and checked on load. ``sampling_seed`` seeds the policy's own sampling generator.
     """

@@ -64,7 +64,8 @@ class TerminationConfig(BaseModel):
     ``ff_multiplier * hidden_dim``, ``head_hidden_dim`` the width of the MLP head (``None``
     -> ``hidden_dim``). ``delta`` is the label window in steps (used for gamma, eq. 20),
     ``threshold`` is tau_beta. Training length: ``epochs`` when set, else about
-    ``training_steps`` optimizer steps of ``batch_size`` windows. ``layout`` is the
+    ``training_steps`` optimizer steps of ``batch_size`` windows (AdamW, cosine decay to
+    5 % of ``learning_rate``). ``layout`` is the
     oracle observation layout (opaque JSON; its fingerprint is checked on load).
     """
 

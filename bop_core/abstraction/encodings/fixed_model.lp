@@ -1,4 +1,5 @@
 % Pins the lifted model (used to find valuations of a new graph for a learned domain).
+#defined fneq/3. #defined fpre/4. #defined fadd/4. #defined fdel/4.
 % Facts: fpred(P). fparity(P,A). faarity(L,K). fneq(L,X,Y). fpre(L,P,X,Y).
 %        fadd(L,P,X,Y). fdel(L,P,X,Y).
 :- pred(P), not fpred(P).          :- fpred(P), not pred(P).

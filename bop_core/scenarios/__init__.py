@@ -1,0 +1,1 @@
+"""Built-in scenarios that generate demonstrations with ground truth for the pipeline."""
