@@ -13,6 +13,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 
+from clingo import SymbolType
+
 from bop_core.graph.model import TransitionGraph
 from bop_core.planning.model import Action, Atom, Domain, Predicate
 
@@ -76,6 +78,9 @@ class DecodedModel:
     node_states: dict[int, dict[int, frozenset[Atom]]]  # instance -> node -> atoms
     static_predicates: list[str]
     unobserved: int
+    #: instance -> (source, label, target) -> object names bound to the action's parameters
+    edge_groundings: dict[int, dict[tuple[int, str, int], list[str]]] = field(
+        default_factory=dict)
     cost: list[int] = field(default_factory=list)
 
 
@@ -93,8 +98,9 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> 
     vals: dict[int, dict[int, set[tuple[int, int, int]]]] = {}
     static: list[int] = []
     unobserved = 0
+    emaps: list[tuple[int, int, int, int, tuple[int, ...]]] = []
     for s in symbols:
-        a = [arg.number for arg in s.arguments]
+        a = [arg.number if arg.type == SymbolType.Number else 0 for arg in s.arguments]
         if s.name == "parity":
             arity[a[0]] = a[1]
         elif s.name == "aarity":
@@ -111,6 +117,9 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> 
             static.append(a[0])
         elif s.name == "unobserved":
             unobserved += 1
+        elif s.name == "emap":
+            emaps.append((a[0], a[1], a[3], a[2],
+                          tuple(t.number for t in s.arguments[4].arguments)))
     pred_name = {p: f"p{p}" for p in sorted(arity)}
     predicates = tuple(Predicate(name=pred_name[p], arity=arity[p]) for p in sorted(arity))
     actions = []
@@ -133,9 +142,14 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> 
         names = object_names[i]
         states[i] = {n: frozenset(Atom(pred_name[p], _args(o1, o2, names)) for p, o1, o2 in atoms)
                      for n, atoms in per_node.items()}
+    groundings: dict[int, dict[tuple[int, str, int], list[str]]] = {}
+    for i, n, lab_id, m, tup in emaps:
+        k = aarity.get(lab_id, 0)
+        groundings.setdefault(i, {})[(n, labels[lab_id - 1], m)] = [
+            object_names[i][o - 1] for o in tup[:k]]
     return DecodedModel(domain=domain, objects=object_names, node_states=states,
                         static_predicates=[pred_name[p] for p in sorted(static)],
-                        unobserved=unobserved)
+                        unobserved=unobserved, edge_groundings=groundings)
 
 
 def fixed_model_facts(domain: Domain, labels: Sequence[str]) -> list[str]:

@@ -301,7 +301,11 @@ class ASPAbstractionSolver:
             pending = [g for g in pending if g is not refuted]
         total = time.perf_counter() - started
         all_objects = max(objects.values(), key=len)
+        groundings = {g.name: {f"{n} {lab} {m}": objs for (n, lab, m), objs in
+                               model.edge_groundings.get(i, {}).items()}
+                      for i, g in enumerate(learning, start=1)}
         stats = dict(search_stats, total_s=round(total, 3), tried=tried,
+                     edge_groundings=groundings,
                      graph_objects=objects, learned_on=[g.name for g in learning],
                      verified_on=[g.name for g in (*learning, *pending)],
                      static_predicates=model.static_predicates)

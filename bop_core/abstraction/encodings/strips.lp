@@ -130,4 +130,4 @@ unobserved(I,N,L,T) :- node(I,N), not complete(I,N), app(I,N,L,T), not realised(
 
 #show obj/2. #show pred/1. #show parity/2. #show aarity/2. #show neq/3.
 #show pre/4. #show add/4. #show del/4. #show val/5. #show static/1.
-#show unobserved/4.
+#show unobserved/4. #show emap/5.

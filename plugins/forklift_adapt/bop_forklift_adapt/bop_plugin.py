@@ -1,0 +1,1 @@
+"""Entry point of the forklift plugin in the ``bop`` group (hook implementations)."""
