@@ -94,7 +94,8 @@ def test_partial_forklift_graphs_give_executable_domains(missing_nodes, extra_ed
     graph = _without(full, missing_nodes, extra_edges)
     removed = len(full.edges) - len(graph.edges)
     assert removed == (2 if len(missing_nodes) == 1 else 6)
-    result = ASPAbstractionSolver().solve([graph], time_limit_s=240)
+    result = ASPAbstractionSolver().solve([graph], time_limit_s=240, assume_complete=False)
+    assert result.stats["complete"] is False
     objects = result.stats["graph_objects"][graph.name]
     states = result.node_states[graph.name]
     # every observed edge is an applicable grounding leading exactly to its target

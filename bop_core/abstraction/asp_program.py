@@ -40,6 +40,37 @@ class GraphFacts:
     object_range: tuple[int, int] = (1, 1)  # (min, max) objects; min == max pins the count
 
 
+def spanning_forest(graph: TransitionGraph) -> tuple[list[int], list[tuple[int, str, int]]]:
+    """Breadth-first spanning forest over the directed edges, from node 0 first.
+
+    Returns the roots (nodes no earlier tree reaches) and the tree edges
+    ``(parent, label, child)``; edges are visited in (source, label, target) order so the
+    forest does not depend on the order edges were added.
+    """
+    out: dict[int, list[tuple[str, int]]] = {n: [] for n in graph.nodes}
+    for e in sorted(graph.edges, key=lambda e: (e.source, e.label, e.target)):
+        out[e.source].append((e.label, e.target))
+    seen: set[int] = set()
+    roots: list[int] = []
+    tree: list[tuple[int, str, int]] = []
+    for start in [0, *sorted(graph.nodes)]:
+        if start in seen or start not in graph.nodes:
+            continue
+        roots.append(start)
+        seen.add(start)
+        frontier = [start]
+        while frontier:
+            nxt = []
+            for n in frontier:
+                for label, m in out[n]:
+                    if m not in seen:
+                        seen.add(m)
+                        tree.append((n, label, m))
+                        nxt.append(m)
+            frontier = nxt
+    return roots, tree
+
+
 def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
     """Facts for one graph instance."""
     i = spec.instance
@@ -51,6 +82,9 @@ def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
             facts.append(f"complete({i},{n}).")
     for e in spec.graph.edges:
         facts.append(f"edge({i},{e.source},{e.target},{label_ids[e.label]}).")
+    roots, tree = spanning_forest(spec.graph)
+    facts += [f"troot({i},{r})." for r in roots]
+    facts += [f"tree({i},{a},{b},{label_ids[lab]})." for a, lab, b in tree]
     lo, hi = spec.object_range
     facts.append(f"cand({i},1..{hi}).")
     if lo == hi:

@@ -268,8 +268,12 @@ class ASPAbstractionSolver:
         while True:
             model, search_stats = None, {}
             for complete in modes:
+                mode_deadline = deadline
+                if len(modes) > 1 and complete and deadline is not None:
+                    # leave most of the time to the partial fallback
+                    mode_deadline = time.perf_counter() + 0.4 * (deadline - time.perf_counter())
                 model, search_stats = self._search(learning, labels, bounds, complete,
-                                                   deadline, say, tried)
+                                                   mode_deadline, say, tried)
                 if model is not None:
                     break
             if model is None:
@@ -313,7 +317,8 @@ class ASPAbstractionSolver:
                            stats=stats, report_lines=list(tried))
 
     # ------------------------------------------------------------------ outer loop
-    def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds) -> Iterator[SearchConfig]:
+    def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds,
+                 skipped: list[str]) -> Iterator[SearchConfig]:
         """Growing tiers of upper bounds; inside a tier the solver minimises the model.
 
         A tier allows ``n`` objects, ``n + 1`` predicates and actions of arity ``k``: first
@@ -336,11 +341,19 @@ class ASPAbstractionSolver:
         for n, k in order:
             n = min(n, max_n) if bounds.num_objects is None else bounds.num_objects
             config = SearchConfig(n, min(max_p, n + 1), min(k, max_k))
-            if config in seen or config.predicates * n ** arity < bits:
-                continue
-            if any(max(n, 1) ** config.action_arity < d for d in degree.values()):
+            if config in seen:
                 continue
             seen.add(config)
+            if config.predicates * n ** arity < bits:
+                skipped.append(f"{config}: ruled out without solving: at most "
+                               f"{config.predicates * n ** arity} ground atoms cannot tell "
+                               f"{len(graph.nodes)} nodes apart")
+                continue
+            too_wide = {lab: d for lab, d in degree.items() if max(n, 1) ** config.action_arity < d}
+            if too_wide:
+                skipped.append(f"{config}: ruled out without solving: labels {too_wide} have "
+                               f"more successors from one node than groundings")
+                continue
             yield config
 
     def _search(self, learning: list[TransitionGraph], labels: list[str],
@@ -348,7 +361,9 @@ class ASPAbstractionSolver:
                 say: Progress, tried: list[str]) -> tuple[DecodedModel | None, dict]:
         mode = "complete" if complete else "partial"
         label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
-        configs = list(self._configs(learning[0], bounds))
+        skipped: list[str] = []
+        configs = list(self._configs(learning[0], bounds, skipped))
+        tried.extend(f"{mode}: {reason}" for reason in skipped)
         refuted: set[SearchConfig] = set()
         call_time = self.call_time_s
         # passes over the tiers with a growing per-call time; refuted tiers are skipped

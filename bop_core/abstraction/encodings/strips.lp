@@ -83,7 +83,15 @@ gatom(I,P,O,0)  :- obj(I,O), parity(P,1).
 gatom(I,P,O,O2) :- obj(I,O), obj(I,O2), parity(P,2).
 
 % ---------------------------------------------------------------- valuations
-{ val(I,N,P,O1,O2) : gatom(I,P,O1,O2) } :- node(I,N).
+% Only the roots of a spanning forest (troot/2, tree/4: computed by breadth-first search
+% over the edges) choose their valuation; every other node's valuation follows from its
+% tree parent through the single grounding tmap/5 of the tree edge (inertia + effects,
+% add wins). This keeps the search to root valuations, schemas and groundings.
+{ val(I,N,P,O1,O2) : gatom(I,P,O1,O2) } :- troot(I,N).
+1 { tmap(I,N,M,L,T) : tup(I,L,T) } 1 :- tree(I,N,M,L).
+emap(I,N,M,L,T) :- tmap(I,N,M,L,T).
+val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), addg(I,L,T,P,O1,O2).
+val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), val(I,N,P,O1,O2), not delg(I,L,T,P,O1,O2).
 % static atoms have one value per graph
 sval(I,P,O1,O2) :- val(I,N,P,O1,O2), static(P), root(I,N).
 :- static(P), node(I,N), gatom(I,P,O1,O2), val(I,N,P,O1,O2), not sval(I,P,O1,O2).
@@ -105,7 +113,9 @@ addg(I,L,T,P,O1,O2) :- add(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 
 % every edge is realised by at least one applicable grounding
-1 { emap(I,N,M,L,T) : tup(I,L,T) } :- edge(I,N,M,L), not drop(I,N,M,L).
+{ emap(I,N,M,L,T) : tup(I,L,T) } :- edge(I,N,M,L).
+mapped(I,N,M,L) :- emap(I,N,M,L,_).
+:- edge(I,N,M,L), not drop(I,N,M,L), not mapped(I,N,M,L).
 :- emap(I,N,M,L,T), not app(I,N,L,T).
 % ... whose successor is exactly M (add wins over delete, as in PDDL)
 :- emap(I,N,M,L,T), gatom(I,P,O1,O2), val(I,M,P,O1,O2), not val(I,N,P,O1,O2),

@@ -1,0 +1,129 @@
+"""The forklift's control reference (the policy's action space) and how the prior tracks it.
+
+A control reference is a vector (4,) ``[dx, dy, dtheta, dz]`` (m, m, rad, m): the fork-tip
+target for the next control period, given relative to the current fork-tip frame ``F``
+(:mod:`bop_forklift_adapt.sim.actuators`; unshifted, at the tine tips): the target's
+planar pose in ``F`` is ``(dx, dy, dtheta)`` and its height is ``z_T + dz``. Because ``F``
+excludes the side shift, ``dy`` is the lateral position the forks should be at, which the
+side shift takes up directly (eq. 11, ``s_d = y'_P``); ``dx`` is the distance to drive in
+the period (forks first when positive, reversing when negative) and ``dtheta`` the heading
+change. Entries beyond :data:`REFERENCE_LIMITS` are clipped (actuator saturation).
+
+Tracking one period (:class:`PeriodTracker`): at the period start the target pose
+``T_W_F ⊕ (dx, dy, dtheta)`` is fixed in the world. At every physics step
+
+- the fork axes get eq. 11 references for the target (shift, lift, level tilt);
+- the base gets eqs. 8-10 toward the rear-axle goal under the target (the rear-axle pose
+  whose unshifted fork tip is at the target), with reference speed
+  ``v_R = -e_x / period`` (clipped to the speed limit) fixed at the period start, until
+  the rear axle reaches the goal line (``e_x`` changes sign), where it stops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bop_core.errors import ControlError
+from bop_forklift_adapt.control.base import BaseControlGains, base_control, body_frame_error
+from bop_forklift_adapt.control.forks import fork_references
+from bop_forklift_adapt.sim.actuators import (
+    ForkParams,
+    ForkState,
+    fork_tip_pose,
+    vehicle_pose_for_tip,
+)
+from bop_forklift_adapt.sim.planar import Planar, compose
+from bop_forklift_adapt.sim.vehicle import VehicleParams, VehicleState
+
+#: Names and units of the control reference entries (``Demonstration.metadata``).
+REFERENCE_NAMES = ("dx", "dy", "dtheta", "dz")
+REFERENCE_UNITS = ("m", "m", "rad", "m")
+#: Largest magnitude of each entry per control period.
+REFERENCE_LIMITS = np.array([0.15, 0.30, 0.20, 0.10])
+#: Longitudinal distances below this (m) count as reached.
+ARRIVAL_TOLERANCE = 1e-3
+
+
+def validate_reference(reference: np.ndarray | list[float]) -> np.ndarray:
+    """The reference as a float array (4,), clipped to :data:`REFERENCE_LIMITS`.
+
+    Raises :class:`ControlError` for a wrong shape or non-finite entries.
+    """
+    try:
+        array = np.asarray(reference, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ControlError(f"control reference must be 4 numbers {REFERENCE_NAMES}: {exc}") \
+            from exc
+    if array.shape != (4,):
+        raise ControlError(f"control reference must have shape (4,) = {REFERENCE_NAMES} "
+                           f"({', '.join(REFERENCE_UNITS)}), got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ControlError(f"control reference has non-finite entries {array.tolist()}; "
+                           "check the policy output")
+    return np.clip(array, -REFERENCE_LIMITS, REFERENCE_LIMITS)
+
+
+def reference_between(tip: tuple[float, float, float, float],
+                      target: tuple[float, float, float, float]) -> np.ndarray:
+    """The (unclipped) reference that moves fork tip ``q_T`` to ``target`` (x, y, theta, z)."""
+    c, s = math.cos(tip[2]), math.sin(tip[2])
+    dx, dy = target[0] - tip[0], target[1] - tip[1]
+    dtheta = math.atan2(math.sin(target[2] - tip[2]), math.cos(target[2] - tip[2]))
+    return np.array([c * dx + s * dy, -s * dx + c * dy, dtheta, target[3] - tip[3]])
+
+
+class LowLevelCommand(tuple):
+    """``(v, gamma_rate, shift, lift, tilt)``: drive speed (m/s), articulation rate (rad/s)
+    and the three fork-axis references (m, m, rad)."""
+
+    __slots__ = ()
+
+    def __new__(cls, v: float, gamma_rate: float, shift: float, lift: float, tilt: float
+                ) -> LowLevelCommand:
+        return super().__new__(cls, (v, gamma_rate, shift, lift, tilt))
+
+
+class PeriodTracker:
+    """Tracks one control reference over one control period (module docstring)."""
+
+    def __init__(self, vehicle: VehicleParams, forks: ForkParams, gains: BaseControlGains,
+                 period: float):
+        self.vehicle = vehicle
+        self.forks = forks
+        self.gains = gains
+        self.period = period
+        self.target: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.goal: Planar = (0.0, 0.0, 0.0)
+        self.reference_speed = 0.0
+
+    def begin(self, reference: np.ndarray, state: VehicleState, fork_state: ForkState) -> None:
+        """Fix the period's target from a validated reference (4,)."""
+        tip = fork_tip_pose(state.pose, fork_state, self.forks)
+        planar = compose((tip[0], tip[1], tip[2]), (float(reference[0]), float(reference[1]),
+                                                    float(reference[2])))
+        self.target = (planar[0], planar[1], planar[2], tip[3] + float(reference[3]))
+        self.goal = vehicle_pose_for_tip(planar, self.forks)
+        e_x, _, _ = body_frame_error(state.pose, self.goal)
+        speed = -e_x / self.period if abs(e_x) > ARRIVAL_TOLERANCE else 0.0
+        self.reference_speed = float(np.clip(speed, -self.vehicle.max_speed,
+                                             self.vehicle.max_speed))
+
+    def command(self, state: VehicleState, fork_state: ForkState, dt: float) -> LowLevelCommand:
+        """The low-level command for the physics step of ``dt`` seconds starting now."""
+        tip = fork_tip_pose(state.pose, fork_state, self.forks)
+        refs = fork_references(tip, self.target)
+        e_x, _, _ = body_frame_error(state.pose, self.goal)
+        v_ref = self.reference_speed
+        if v_ref * -e_x <= 0.0 or abs(e_x) <= ARRIVAL_TOLERANCE:
+            v_ref = 0.0
+        if v_ref == 0.0:
+            v, gamma_rate = 0.0, base_control(state.pose, state.gamma, 0.0, self.goal, 0.0,
+                                              self.vehicle, self.gains)[1]
+        else:
+            v, gamma_rate = base_control(state.pose, state.gamma, state.speed, self.goal, v_ref,
+                                         self.vehicle, self.gains)
+            # never overshoot the goal line within one physics step
+            v = math.copysign(min(abs(v), abs(e_x) / dt), v)
+        return LowLevelCommand(v, gamma_rate, refs.shift, refs.lift, refs.tilt)

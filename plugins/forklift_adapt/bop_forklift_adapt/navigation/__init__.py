@@ -1,0 +1,1 @@
+"""Navigation: Hybrid A* over the articulated kinematics, tracked by the base controller."""
