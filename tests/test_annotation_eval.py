@@ -7,7 +7,6 @@ import re
 from itertools import combinations
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from bop_core.annotation_eval import GroundTruth, evaluate_annotation, format_table
@@ -153,4 +152,3 @@ def test_cli_usage_errors(capsys):
     assert main(["annotate", "--scenario", "forklift-symbolic", "--annotator", "gemini",
                  "--node-error", "0.1"]) == 2
     assert main(["annotate", "--evaluate"]) == 2
-    assert np.isfinite(ASP_SECONDS)

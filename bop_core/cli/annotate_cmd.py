@@ -9,9 +9,9 @@ built-in scenario (``--scenario forklift-symbolic --per-skill N``, seeded by ``-
   ``bop graph`` does and prints the paper's Table 1 - node-matching and edge-labelling
   accuracy, fraction flagged, node/edge counts before and after bisimulation - and
   whether the ASP solver still learns a verified domain from the annotated graph
-  (``--time-limit`` seconds; ``--no-asp`` skips it). ``--review-oracle`` answers every flagged item from the
-  ground truth and reports the same measures after review. ``--json PATH`` also writes
-  the numbers as JSON (atomically).
+  (``--time-limit`` seconds; ``--no-asp`` skips it). ``--review-oracle`` answers every
+  flagged item from the ground truth and reports the same measures after review.
+  ``--json PATH`` also writes the numbers as JSON (atomically).
 
 ``--node-error`` / ``--edge-error`` / ``--seed`` configure the reference annotator's
 error model; ``--paper-error-rates`` sets the rates measured for Gemini 3 Flash in the

@@ -9,9 +9,11 @@ respects the articulation-rate limit at the planning speed; every primitive is s
 and collision-checked (:mod:`bop_forklift_adapt.navigation.collision`).
 
 Costs: arc length, times ``reverse_penalty`` when reversing, plus ``switch_penalty`` per
-change of direction and ``steer_penalty`` per radian of articulation change. Heuristic:
-the larger of the Euclidean distance and a Dijkstra distance on the free grid (which
-knows about obstacles but not about heading).
+change of direction and ``steer_penalty`` per radian of articulation change. Heuristic
+(weighted by ``heuristic_weight``, so the search is greedy-leaning): the largest of the
+Euclidean distance, a Dijkstra distance on the free grid (knows obstacles, not heading)
+and the turning bound ``R_min |heading error|`` (no path can turn faster than its
+smallest turning radius allows).
 
 Goal connection ("analytic expansion"): from nodes near the goal the planner simulates
 the base controller (eqs. 8-10) driving onto the goal line, forward or reverse; when
@@ -54,6 +56,7 @@ class PlannerParams(BaseModel):
     goal_tolerance: tuple[float, float] = (0.05, math.radians(2.0))
     shot_radius: float = Field(default=9.0, gt=0)
     max_expansions: int = Field(default=20000, ge=1)
+    heuristic_weight: float = Field(default=1.5, ge=1)
     gains: BaseControlGains = BaseControlGains(k1=3.0, k2=2.0)
 
 
@@ -170,10 +173,14 @@ class HybridAStar:
                                "free goal pose")
         grid, step, origin = self._grid_distance(goal)
 
+        turning_radius = self._turning_radius()
+
         def heuristic(pose: Planar) -> float:
             i = int(np.clip((pose[0] - origin[0]) / step, 0, grid.shape[0] - 1))
             j = int(np.clip((pose[1] - origin[1]) / step, 0, grid.shape[1] - 1))
-            return max(math.hypot(goal[0] - pose[0], goal[1] - pose[1]), float(grid[i, j]))
+            turning = turning_radius * abs(wrap_angle(goal[2] - pose[2]))
+            return p.heuristic_weight * max(math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
+                                            float(grid[i, j]), turning)
 
         if not np.isfinite(heuristic(start)):
             raise ControlError(f"navigation goal {tuple(round(v, 3) for v in goal)} is not "
@@ -210,6 +217,11 @@ class HybridAStar:
         raise ControlError(f"no collision-free path to goal {tuple(round(v, 3) for v in goal)} "
                            f"within {p.max_expansions} expansions; the goal is unreachable "
                            "for the articulated vehicle (blocked, or too tight to turn)")
+
+    def _turning_radius(self) -> float:
+        """Smallest rear-axle turning radius (m) at the largest articulation level."""
+        gamma = max(abs(g) for g in self.params.gamma_levels)
+        return (self.vehicle.l_rear * math.cos(gamma) + self.vehicle.l_front) / math.sin(gamma)
 
     def _key(self, pose: Planar, level: int) -> tuple[int, int, int, int]:
         p = self.params
