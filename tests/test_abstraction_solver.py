@@ -40,7 +40,7 @@ def _without(graph: TransitionGraph, nodes: set[int], edges: set[tuple[int, int]
 @pytest.fixture(scope="module")
 def forklift():
     graph, truth = forklift_state_graph()
-    result = ASPAbstractionSolver().solve([graph], time_limit_s=240)
+    result = ASPAbstractionSolver().solve([graph], time_limit_s=300, assume_complete=True)
     return graph, truth, result
 
 

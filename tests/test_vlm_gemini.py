@@ -536,3 +536,33 @@ def test_graph_built_through_the_server_is_the_true_graph_and_refusals_go_to_rev
     assert item.kind == "classify_skill" and item.demonstration == victim.id
     assert item.reason == "unknown_label" and item.confidence == 0.0
     assert all(victim.id not in e.demonstrations for e in held.edges)
+
+
+def test_bop_graph_and_annotate_with_the_gemini_backend_keep_the_key_out(server, tmp_path,
+                                                                         monkeypatch, capsys):
+    from bop_core.cli import main
+    from bop_core.data.demonstration import save_demonstrations
+
+    demos = generate_demonstrations(1, seed=6)
+    oracle_server(server, demos)
+    save_demonstrations(demos, tmp_path / "demos")
+    vocab = tmp_path / "vocabulary.json"
+    vocab.write_text(vocabulary().model_dump_json())
+    monkeypatch.setenv("GEMINI_API_KEY", API_KEY)
+    monkeypatch.setenv("BOP_GEMINI_BASE_URL", server.base_url)
+    monkeypatch.setenv("BOP_GEMINI_CACHE_DIR", str(tmp_path / "cache"))
+    run = tmp_path / "run"
+    assert main(["graph", str(tmp_path / "demos"), "--vocabulary", str(vocab), "--out",
+                 str(run), "--annotator", "gemini"]) == 0
+    assert "flagged: 0 pending" in capsys.readouterr().out
+    assert server.requests and all(r["headers"]["x-goog-api-key"] == API_KEY
+                                   for r in server.requests)
+    table = tmp_path / "table.json"
+    assert main(["annotate", str(tmp_path / "demos"), "--evaluate", "--no-asp", "--annotator",
+                 "gemini", "--annotator-option", f"api_key={API_KEY}", "--json",
+                 str(table)]) == 0
+    assert "Node matching" in capsys.readouterr().out
+    assert json.loads(table.read_text())["node_accuracy"] == 1.0
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and p.suffix != ".png"]
+    assert any(p.parent == run for p in written)
+    assert all(API_KEY.encode() not in p.read_bytes() for p in written)

@@ -135,6 +135,19 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
     return out
 
 
+def _reachable_from_root(graph: TransitionGraph) -> set[int]:
+    out: dict[int, list[int]] = {}
+    for e in graph.edges:
+        out.setdefault(e.source, []).append(e.target)
+    seen, stack = {0}, [0]
+    while stack:
+        for m in out.get(stack.pop(), []):
+            if m not in seen:
+                seen.add(m)
+                stack.append(m)
+    return seen
+
+
 def check_graph(graph: TransitionGraph) -> None:
     """Reject graphs no STRIPS model can explain before any solving, naming the culprit."""
     if not graph.nodes:
@@ -265,6 +278,13 @@ class ASPAbstractionSolver:
         tried: list[str] = []
         started = time.perf_counter()
         modes = [True, False] if assume_complete is None else [assume_complete]
+        unreachable = sorted({n for g in learning for n in g.nodes
+                              if n not in _reachable_from_root(g)})
+        if unreachable and modes != [True]:
+            # a complete model reaches only what node 0 reaches: these graphs are partial
+            tried.append(f"nodes {unreachable[:10]} are not reachable from node 0: the graph "
+                         "is treated as partial")
+            modes = [False]
         while True:
             model, search_stats = None, {}
             for complete in modes:
@@ -284,6 +304,12 @@ class ASPAbstractionSolver:
                                            partial=not search_stats["complete"])
             failures = self._verify_all(model.domain, learning, states, objects,
                                         partial=not search_stats["complete"])
+            if failures and search_stats["complete"] and False in modes:
+                tried.append("complete model rejected by the verifier ("
+                             + "; ".join(failures)[:300] + "); trying partial")
+                say(tried[-1])
+                modes = [False]
+                continue
             if failures:
                 raise AbstractionError(
                     "the solver's model did not pass the independent verifier: "
@@ -409,7 +435,9 @@ class ASPAbstractionSolver:
     # ------------------------------------------------------------------ verification
     @staticmethod
     def _learning_states(model: DecodedModel, learning: list[TransitionGraph]):
-        states = {g.name: model.node_states.get(i, {}) for i, g in enumerate(learning, 1)}
+        # a node whose valuation is empty has no shown atoms: give it the empty state
+        states = {g.name: {n: model.node_states.get(i, {}).get(n, frozenset())
+                           for n in sorted(g.nodes)} for i, g in enumerate(learning, 1)}
         objects = {g.name: model.objects[i] for i, g in enumerate(learning, 1)}
         return states, objects
 

@@ -28,6 +28,14 @@ from typing import Any
 import click
 
 SCENARIOS = ("forklift-symbolic",)
+#: Option names never printed or written (credentials passed with --annotator-option).
+_SECRET_WORDS = ("key", "secret", "token", "password")
+
+
+def shown_options(options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` without credentials, for the printed table and the JSON file."""
+    return {k: v for k, v in options.items()
+            if not any(word in k.lower() for word in _SECRET_WORDS)}
 
 
 def parse_options(pairs: tuple[str, ...]) -> dict[str, Any]:
@@ -155,7 +163,7 @@ def annotate(demos_dir: Path | None, scenario: str | None, per_skill: int,
     evaluation = evaluate_annotation(demos, backend, vocabulary, threshold=threshold,
                                      review_oracle=review_oracle, learn_domain=learn_domain,
                                      asp_time_limit_s=time_limit,
-                                     annotator_options=options, progress=say)
+                                     annotator_options=shown_options(options), progress=say)
     click.echo(format_table(evaluation))
     if json_path is not None:
         from bop_core.graph.io import atomic_write_text

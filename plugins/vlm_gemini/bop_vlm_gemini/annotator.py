@@ -35,7 +35,7 @@ from bop_vlm_gemini.answers import (
 from bop_vlm_gemini.cache import ResponseCache, cache_key, image_digest
 from bop_vlm_gemini.client import GeminiClient
 from bop_vlm_gemini.config import resolve_settings
-from bop_vlm_gemini.errors import GeminiConfigError
+from bop_vlm_gemini.errors import GeminiConfigError, GeminiError
 from bop_vlm_gemini.prompts import SKILL_CLASSIFICATION, STATE_EQUIVALENCE, load_template
 
 logger = logging.getLogger("bop_vlm_gemini")
@@ -57,8 +57,8 @@ def png_base64(image: np.ndarray, max_side: int) -> str:
 
     array = np.asarray(image)
     if array.dtype != np.uint8:
-        raise GeminiConfigError(f"images must be uint8, got {array.dtype} with shape "
-                                f"{array.shape}")
+        raise GeminiError(f"images sent to Gemini must be uint8 (H, W[, 3|4]), got "
+                          f"{array.dtype} with shape {array.shape}")
     picture = Image.fromarray(np.ascontiguousarray(array))
     if max(picture.size) > max_side:
         picture.thumbnail((max_side, max_side))

@@ -16,7 +16,9 @@ Tracking one period (:class:`PeriodTracker`): at the period start the target pos
 - the base gets eqs. 8-10 toward the rear-axle goal under the target (the rear-axle pose
   whose unshifted fork tip is at the target), with reference speed
   ``v_R = -e_x / period`` (clipped to the speed limit) fixed at the period start, until
-  the rear axle reaches the goal line (``e_x`` changes sign), where it stops.
+  the rear axle reaches the goal line (``e_x`` changes sign), where it stops. When
+  reversing, the mirrored form of eqs. 8-10 (:func:`~bop_forklift_adapt.control.base.
+  base_control`) places the front-axle goal with the articulation at the period start.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ class PeriodTracker:
         self.period = period
         self.target: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.goal: Planar = (0.0, 0.0, 0.0)
+        self.goal_gamma = 0.0
         self.reference_speed = 0.0
 
     def begin(self, reference: np.ndarray, state: VehicleState, fork_state: ForkState) -> None:
@@ -105,6 +108,7 @@ class PeriodTracker:
                                                     float(reference[2])))
         self.target = (planar[0], planar[1], planar[2], tip[3] + float(reference[3]))
         self.goal = vehicle_pose_for_tip(planar, self.forks)
+        self.goal_gamma = state.gamma
         e_x, _, _ = body_frame_error(state.pose, self.goal)
         speed = -e_x / self.period if abs(e_x) > ARRIVAL_TOLERANCE else 0.0
         self.reference_speed = float(np.clip(speed, -self.vehicle.max_speed,
@@ -123,7 +127,7 @@ class PeriodTracker:
                                               self.vehicle, self.gains)[1]
         else:
             v, gamma_rate = base_control(state.pose, state.gamma, state.speed, self.goal, v_ref,
-                                         self.vehicle, self.gains)
+                                         self.vehicle, self.gains, self.goal_gamma)
             # never overshoot the goal line within one physics step
             v = math.copysign(min(abs(v), abs(e_x) / dt), v)
         return LowLevelCommand(v, gamma_rate, refs.shift, refs.lift, refs.tilt)

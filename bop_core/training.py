@@ -1,0 +1,641 @@
+"""Train every operator's skill automaton from the demonstrations and the learned domain.
+
+Paper section 4.4 (Training Controls, Termination Condition Learning). For each operator
+``o_i`` of the learned domain:
+
+1. its demonstrations are the ones supporting an edge labelled ``o_i`` in the graph the
+   domain was learned from; the solver's edge groundings
+   (``abstraction.stats["edge_groundings"]``) name the objects bound to ``o_i``'s
+   parameters on that edge, and each demonstration names the physical entities it acted on
+   (``metadata["entities"]``). Together they give the map rho from learned objects to the
+   entities of the training scene (:func:`object_entity_map`) and each demonstration's
+   binding ``parameter -> entity``;
+2. the oracle fixes the observation/action layout (eqs. 21-22, action pruning);
+3. change points split every demonstration into the same number of phases ``J_i``;
+4. phase ``j`` trains one diffusion sub-policy ``pi_{i,j}`` on its observation-action pairs
+   (eq. 15) and one Transformer termination predictor ``beta_{i,j}`` on the phase's
+   sequences labelled 1 in the ``delta``-window around the phase end (eqs. 16-20).
+
+Demonstration channels (world frame ``W``): ``observations[ee_channel]`` and
+``observations[pose_prefix + entity]`` are ``(T, 7)`` rows ``x, y, z`` (m) and the unit
+quaternion ``qx, qy, qz, qw`` of ``T_W_ee`` and ``T_W_entity`` at each step;
+``actions`` are the control references (platform units).
+
+Files (``out_dir``)::
+
+    skills.json                  SkillLibraryManifest: domain, rho, operators (written last)
+    domain.pddl                  the learned domain the skills were trained for
+    <operator>/layout.json       the oracle layout (ObservationLayout)
+    <operator>/segmentation.json breakpoints of every demonstration
+    <operator>/automaton/        SkillAutomaton.load() reads it
+        phase_XX/policy/         DiffusionSubPolicy (config.json + model.safetensors)
+        phase_XX/termination/    TerminationPredictor
+        phase_XX/complete.json   marker: this phase is trained (with its fingerprint)
+        automaton.json           written when every phase is complete
+
+Training is seeded (every part derives its seed from ``TrainingConfig.seed``, the operator
+and the phase) and resumable: a part whose marker carries the fingerprint of the same
+config, layout and data is skipped, so an interrupted run continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from bop_core.abstraction.asp_program import pddl_identifier
+from bop_core.abstraction.types import Abstraction
+from bop_core.data.demonstration import Demonstration, validate_demonstration
+from bop_core.errors import BopError, DemonstrationError, InputFormatError, PolicyFileError
+from bop_core.graph.model import TransitionGraph
+from bop_core.oracle import (
+    ObservationLayout,
+    RotationEncoding,
+    build_layout,
+    build_observation_sequence,
+    operator_entities,
+    reduce_action,
+)
+from bop_core.planning.model import Action, Domain
+from bop_core.segmentation import SegmentationConfig, segment_skill
+
+LIBRARY_FORMAT = "bop.skill_library"
+LIBRARY_FORMAT_VERSION = 1
+LIBRARY_FILE = "skills.json"
+MARKER_FILE = "complete.json"
+Progress = Callable[[str], None]
+
+
+class TrainingError(BopError):
+    """The demonstrations and the learned domain do not fit together for skill training."""
+
+
+class TrainingConfig(BaseModel):
+    """How skills are trained. Defaults are the paper's sizes and run on a CPU.
+
+    ``diffusion`` / ``termination`` are the per-phase model configs (their ``layout`` is
+    filled in per operator). ``n_phases`` fixes ``J_i`` per operator name (otherwise the
+    segmentation decides). Each phase may run ``phase_step_margin`` times its longest
+    demonstrated duration plus ``phase_step_extra`` steps before it times out.
+    ``offset_axes`` / ``rotation_encoding`` shape the oracle observation.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    seed: int = 0
+    segmentation: SegmentationConfig = SegmentationConfig(min_size=3)
+    n_phases: dict[str, int] = {}
+    diffusion: dict[str, Any] = {}
+    termination: dict[str, Any] = {"delta": 4}
+    rotation_encoding: RotationEncoding = "6d"
+    offset_axes: tuple[str, ...] = ("x", "y", "z")
+    phase_step_margin: float = Field(3.0, ge=1.0)
+    phase_step_extra: int = Field(20, ge=0)
+    ee_channel: str = "ee_pose"
+    pose_prefix: str = "pose."
+    device: str = "cpu"
+
+    @classmethod
+    def small(cls, seed: int = 0, **overrides: Any) -> TrainingConfig:
+        """Tiny networks and short training, for tests and CI on a shared CPU (not the
+        paper's configuration)."""
+        base: dict[str, Any] = dict(
+            seed=seed,
+            diffusion=dict(hidden_dim=64, n_blocks=2, step_embedding_dim=32,
+                           training_steps=600, batch_size=128, learning_rate=2e-3),
+            termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=4,
+                             training_steps=250, batch_size=128, learning_rate=2e-3))
+        base.update(overrides)
+        return cls(**base)
+
+    def diffusion_config(self, layout: ObservationLayout, sampling_seed: int) -> Any:
+        from bop_core.skills.diffusion import DiffusionPolicyConfig
+
+        return DiffusionPolicyConfig(**{**self.diffusion, "layout": layout,
+                                        "sampling_seed": sampling_seed})
+
+    def termination_config(self, layout: ObservationLayout) -> Any:
+        from bop_core.skills.termination import TerminationConfig
+
+        return TerminationConfig(**{**self.termination, "layout": layout})
+
+
+class OperatorRecord(BaseModel):
+    """One operator of a skill library (paths relative to the library directory)."""
+
+    name: str
+    parameters: tuple[str, ...]
+    entities: tuple[str, ...]
+    layout: str
+    automaton: str
+    phases: int
+    demonstrations: list[str]
+    fingerprint: str
+
+
+class SkillLibraryManifest(BaseModel):
+    """``skills.json``: what was trained, for which domain and training scene.
+
+    ``object_entities`` is rho of the training scene (learned object -> entity name),
+    ``entity_labels`` the perception label of every entity.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: str = LIBRARY_FORMAT
+    format_version: int = LIBRARY_FORMAT_VERSION
+    domain_file: str = "domain.pddl"
+    object_entities: dict[str, str]
+    entity_labels: dict[str, str]
+    operators: dict[str, OperatorRecord]
+    config: TrainingConfig
+    seconds: float = 0.0
+
+
+class DemonstrationBinding(BaseModel):
+    """A demonstration of an operator with its parameter -> entity binding."""
+
+    model_config = ConfigDict(frozen=True)
+    demonstration: str
+    operator: str
+    edge: str
+    binding: dict[str, str]
+
+
+# --- rho of the training scene ------------------------------------------------------------
+def _demo_entities(demo: Demonstration) -> list[str]:
+    entities = demo.metadata.get("entities")
+    if not isinstance(entities, list | tuple) or not entities or \
+            not all(isinstance(e, str) and e for e in entities):
+        raise DemonstrationError(
+            f"demonstration {demo.id!r}: metadata field 'entities' must list the names of the "
+            f"entities the skill acted on (got {entities!r}); the platform records them",
+            demo.id)
+    return list(entities)
+
+
+def _edge_support(graph: TransitionGraph, groundings: Mapping[str, Sequence[str]],
+                  domain: Domain) -> list[tuple[str, Action, list[str], list[str]]]:
+    """``(edge key, action, objects bound to its parameters, supporting demo ids)``."""
+    rows = []
+    for edge in graph.edges:
+        key = f"{edge.source} {edge.label} {edge.target}"
+        if key not in groundings:
+            raise TrainingError(f"the abstraction has no grounding for edge {key!r} of graph "
+                                f"{graph.name!r}; was it learned from this graph?")
+        action = domain.action(pddl_identifier(edge.label))
+        objects = list(groundings[key])
+        if len(objects) != len(action.parameters):
+            raise TrainingError(f"edge {key!r}: {len(objects)} grounded objects for the "
+                                f"{len(action.parameters)} parameters of {action.name!r}")
+        rows.append((key, action, objects, list(edge.demonstrations)))
+    return rows
+
+
+def object_entity_map(abstraction: Abstraction, graph: TransitionGraph,
+                      demonstrations: Sequence[Demonstration]) -> dict[str, str]:
+    """rho of the training scene: learned object -> physical entity, a bijection.
+
+    An object bound to a used parameter on an edge must be one of the entities named by
+    every demonstration supporting that edge; the unique assignment consistent with all
+    edges is returned. Raises :class:`TrainingError` when the solver used a different
+    number of objects than there are entities (pass ``AbstractionBounds(num_objects=...)``),
+    when no assignment is consistent or when several are (the demonstrations do not tell
+    the objects apart).
+    """
+    groundings = abstraction.stats.get("edge_groundings", {}).get(graph.name)
+    if groundings is None:
+        raise TrainingError(f"abstraction.stats['edge_groundings'] has no entry for graph "
+                            f"{graph.name!r}; learn the domain from this graph")
+    by_id = {d.id: d for d in demonstrations}
+    objects = list(abstraction.stats.get("graph_objects", {}).get(graph.name,
+                                                                  abstraction.objects))
+    entities = sorted({e for d in demonstrations for e in _demo_entities(d)})
+    if len(objects) != len(entities):
+        raise TrainingError(
+            f"the learned model of graph {graph.name!r} has {len(objects)} objects {objects} "
+            f"but the demonstrations act on {len(entities)} entities {entities}; relearn with "
+            f"AbstractionBounds(num_objects={len(entities)}) so rho can be a bijection")
+    candidates = {o: set(entities) for o in objects}
+    for key, action, bound, demo_ids in _edge_support(graph, groundings, abstraction.domain):
+        used = set(operator_entities(action))
+        for parameter, obj in zip(action.parameters, bound, strict=True):
+            if parameter not in used:
+                continue
+            for demo_id in demo_ids:
+                if demo_id not in by_id:
+                    raise TrainingError(f"edge {key!r} is supported by demonstration "
+                                        f"{demo_id!r}, which was not given")
+                candidates[obj] &= set(_demo_entities(by_id[demo_id]))
+    solutions: list[dict[str, str]] = []
+
+    def search(index: int, chosen: dict[str, str]) -> None:
+        if len(solutions) > 1:
+            return
+        if index == len(objects):
+            solutions.append(dict(chosen))
+            return
+        obj = objects[index]
+        for entity in sorted(candidates[obj] - set(chosen.values())):
+            chosen[obj] = entity
+            search(index + 1, chosen)
+            del chosen[obj]
+
+    search(0, {})
+    if not solutions:
+        raise TrainingError(f"no bijection between the learned objects and the entities fits "
+                            f"the demonstrations (candidates: "
+                            f"{ {o: sorted(c) for o, c in candidates.items()} }); check the "
+                            "demonstrations' metadata['entities']")
+    if len(solutions) > 1:
+        raise TrainingError(f"the demonstrations do not determine rho: both {solutions[0]} and "
+                            f"{solutions[1]} fit; add demonstrations that act on the "
+                            "undetermined entities")
+    return solutions[0]
+
+
+def operator_bindings(abstraction: Abstraction, graph: TransitionGraph,
+                      demonstrations: Sequence[Demonstration],
+                      rho: Mapping[str, str]) -> dict[str, list[DemonstrationBinding]]:
+    """Operator name -> its demonstrations, each with its ``parameter -> entity`` binding."""
+    groundings = abstraction.stats["edge_groundings"][graph.name]
+    out: dict[str, list[DemonstrationBinding]] = {a.name: [] for a in abstraction.domain.actions}
+    for key, action, bound, demo_ids in _edge_support(graph, groundings, abstraction.domain):
+        binding = {p: rho[o] for p, o in zip(action.parameters, bound, strict=True)}
+        for demo_id in demo_ids:
+            out[action.name].append(DemonstrationBinding(demonstration=demo_id,
+                                                         operator=action.name, edge=key,
+                                                         binding=binding))
+    return out
+
+
+# --- per-demonstration arrays -------------------------------------------------------------
+def _pose_stack(demo: Demonstration, channel: str) -> np.ndarray:
+    """``(T, 4, 4)`` world poses from a ``(T, 7)`` channel; errors name demo and channel."""
+    from scipy.spatial.transform import Rotation
+
+    if channel not in demo.observations:
+        raise DemonstrationError(f"demonstration {demo.id!r} has no observation channel "
+                                 f"{channel!r} (channels: {sorted(demo.observations)})", demo.id)
+    rows = np.asarray(demo.observations[channel], dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != 7:
+        raise DemonstrationError(f"demonstration {demo.id!r}: channel {channel!r} must be "
+                                 f"(T, 7) position + quaternion, got {rows.shape}", demo.id)
+    norms = np.linalg.norm(rows[:, 3:], axis=1)
+    if np.any(np.abs(norms - 1.0) > 1e-3):
+        bad = int(np.argmax(np.abs(norms - 1.0) > 1e-3))
+        raise DemonstrationError(f"demonstration {demo.id!r}: channel {channel!r} row {bad} "
+                                 f"has a quaternion of norm {norms[bad]:.4f}", demo.id)
+    stack = np.tile(np.eye(4), (len(rows), 1, 1))
+    stack[:, :3, :3] = Rotation.from_quat(rows[:, 3:] / norms[:, None]).as_matrix()
+    stack[:, :3, 3] = rows[:, :3]
+    return stack
+
+
+def demonstration_observations(demo: Demonstration, layout: ObservationLayout,
+                               binding: Mapping[str, str], config: TrainingConfig) -> np.ndarray:
+    """The oracle observations ``(T, d)`` of one demonstration under ``binding``."""
+    ee = _pose_stack(demo, config.ee_channel)
+    poses = {}
+    for entity in layout.entities:
+        name = binding.get(entity, entity)
+        poses[name] = _pose_stack(demo, config.pose_prefix + name)
+    return build_observation_sequence(layout, poses, ee, binding)
+
+
+# --- fingerprints and markers ---------------------------------------------------------------
+def _digest(*parts: Any) -> str:
+    hasher = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            hasher.update(str(part.shape).encode())
+            hasher.update(np.ascontiguousarray(part, dtype=np.float64).tobytes())
+        else:
+            hasher.update(json.dumps(part, sort_keys=True, default=str).encode())
+    return hasher.hexdigest()
+
+
+def part_seed(seed: int, operator: str, phase: int, kind: str) -> int:
+    """The seed of one part: a stable hash of the run seed, operator, phase and kind."""
+    return int(_digest(seed, operator, phase, kind)[:8], 16) % (2 ** 31)
+
+
+class PhaseMarker(BaseModel):
+    """``phase_XX/complete.json``: the part is trained; ``fingerprint`` says for what."""
+
+    fingerprint: str
+    seed: int
+    samples: int
+    seconds: float
+    diffusion_final_loss: float
+    termination_final_loss: float
+
+
+def _read_marker(path: Path) -> PhaseMarker | None:
+    try:
+        return PhaseMarker.model_validate_json(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, ValidationError):
+        return None
+
+
+def _write_json_atomic(path: Path, data: BaseModel | Mapping[str, Any]) -> None:
+    from bop_core.graph.io import atomic_write_text
+
+    text = (data.model_dump_json(indent=2) if isinstance(data, BaseModel)
+            else json.dumps(data, indent=2, sort_keys=True))
+    atomic_write_text(path, text + "\n")
+
+
+# --- training -----------------------------------------------------------------------------
+class PhaseData(BaseModel):
+    """The training arrays of one phase (kept out of the saved records)."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    termination: list[tuple[np.ndarray, np.ndarray]]
+    longest: int
+
+
+def _phase_data(observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
+                breakpoints: Sequence[Sequence[int]], phase: int, delta: int) -> PhaseData:
+    from bop_core.skills.termination import phase_termination_sequence
+
+    obs_parts, act_parts, term, longest = [], [], [], 0
+    for obs, act, bps in zip(observations, actions, breakpoints, strict=True):
+        bounds = [0, *bps, len(obs)]
+        start, end = bounds[phase], bounds[phase + 1]
+        obs_parts.append(obs[start:end])
+        act_parts.append(act[start:end])
+        longest = max(longest, end - start)
+        term.append(phase_termination_sequence(obs, list(bps), phase, delta))
+    return PhaseData(observations=obs_parts, actions=act_parts, termination=term,
+                     longest=longest)
+
+
+def _train_phase(data: PhaseData, layout: ObservationLayout, config: TrainingConfig,
+                 operator: str, phase: int, directory: Path, fingerprint: str,
+                 progress: bool) -> PhaseMarker:
+    from bop_core.skills.diffusion import DiffusionSubPolicy, chunk_episodes
+    from bop_core.skills.termination import TerminationPredictor
+
+    started = time.perf_counter()
+    seed = part_seed(config.seed, operator, phase, "diffusion")
+    policy = DiffusionSubPolicy(config.diffusion_config(layout, seed), device=config.device)
+    if policy.config.horizon > 1:
+        obs, act = chunk_episodes(data.observations, data.actions, policy.config.horizon)
+    else:
+        obs, act = np.concatenate(data.observations), np.concatenate(data.actions)
+    diffusion = policy.fit(obs, act, seed=seed, progress=progress)
+    predictor = TerminationPredictor(config.termination_config(layout), device=config.device)
+    termination = predictor.fit(data.termination, progress=progress,
+                                seed=part_seed(config.seed, operator, phase, "termination"))
+    policy.save(directory / "policy")
+    predictor.save(directory / "termination")
+    marker = PhaseMarker(fingerprint=fingerprint, seed=seed, samples=len(obs),
+                         seconds=round(time.perf_counter() - started, 3),
+                         diffusion_final_loss=diffusion.final_loss,
+                         termination_final_loss=termination.final_loss)
+    _write_json_atomic(directory / MARKER_FILE, marker)
+    return marker
+
+
+def _operator_demos(bindings: Sequence[DemonstrationBinding],
+                    by_id: Mapping[str, Demonstration]) -> list[Demonstration]:
+    demos = [by_id[b.demonstration] for b in bindings]
+    for demo in demos:
+        validate_demonstration(demo, source=demo.id)
+    return demos
+
+
+def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
+                   demonstrations: Mapping[str, Demonstration], out_dir: Path,
+                   config: TrainingConfig, *, progress: bool = True,
+                   say: Progress | None = None) -> OperatorRecord:
+    """Train (or resume) the automaton of one operator under ``out_dir / action.name``."""
+    from bop_core.skills.automaton import (
+        AUTOMATON_FORMAT,
+        MANIFEST_FILE,
+        AutomatonManifest,
+        PhaseManifest,
+    )
+    from bop_core.skills.serialization import write_json
+
+    tell = say or (lambda _m: None)
+    if not bindings:
+        raise TrainingError(f"operator {action.name!r} has no demonstrations in the graph; "
+                            "every operator of the domain needs at least one")
+    demos = _operator_demos(bindings, demonstrations)
+    names = demos[0].metadata.get("action_names") or ()
+    layout = build_layout(action, action_demonstrations=[d.actions for d in demos],
+                          action_names=list(names), rotation_encoding=config.rotation_encoding,
+                          offset_axes=config.offset_axes)
+    observations = [demonstration_observations(d, layout, b.binding, config)
+                    for d, b in zip(demos, bindings, strict=True)]
+    actions = [reduce_action(layout, d.actions) for d in demos]
+    segmentation = segment_skill(demos, config.segmentation,
+                                 n_phases=config.n_phases.get(action.name))
+    breakpoints = [list(s.breakpoints) for s in segmentation.segmentations]
+    op_dir = out_dir / action.name
+    automaton_dir = op_dir / "automaton"
+    automaton_dir.mkdir(parents=True, exist_ok=True)
+    layout.save(op_dir / "layout.json")
+    _write_json_atomic(op_dir / "segmentation.json", segmentation)
+    delta = config.termination_config(layout).delta
+    settings = config.model_dump(mode="json", exclude={"n_phases"})
+    operator_print = _digest(settings, layout.fingerprint, [d.id for d in demos],
+                             *observations, *actions, breakpoints)
+    manifest_path = automaton_dir / MANIFEST_FILE
+    record = OperatorRecord(
+        name=action.name, parameters=tuple(action.parameters), entities=layout.entities,
+        layout=f"{action.name}/layout.json", automaton=f"{action.name}/automaton",
+        phases=segmentation.n_phases, demonstrations=[d.id for d in demos],
+        fingerprint=operator_print)
+    done = _read_json(op_dir / MARKER_FILE)
+    if manifest_path.is_file() and done.get("fingerprint") == operator_print:
+        tell(f"{action.name}: already trained, skipped")
+        return record
+    manifest_path.unlink(missing_ok=True)
+    entries = []
+    for j in range(segmentation.n_phases):
+        data = _phase_data(observations, actions, breakpoints, j, delta)
+        phase_dir = automaton_dir / f"phase_{j:02d}"
+        fingerprint = _digest(operator_print, j)
+        marker = _read_marker(phase_dir / MARKER_FILE)
+        if marker is not None and marker.fingerprint == fingerprint:
+            tell(f"{action.name} phase {j}: already trained, skipped")
+        else:
+            tell(f"{action.name} phase {j}/{segmentation.n_phases}: training on "
+                 f"{sum(len(o) for o in data.observations)} samples")
+            marker = _train_phase(data, layout, config, action.name, j, phase_dir,
+                                  fingerprint, progress)
+        max_steps = math.ceil(config.phase_step_margin * data.longest) + config.phase_step_extra
+        threshold = config.termination_config(layout).threshold
+        entries.append(PhaseManifest(name=f"phase_{j}", directory=f"phase_{j:02d}",
+                                     max_steps=max_steps, threshold=threshold,
+                                     termination="predictor"))
+    for stale in sorted(automaton_dir.glob("phase_*")):
+        if stale.is_dir() and stale.name not in {e.directory for e in entries}:
+            shutil.rmtree(stale)
+    write_json(manifest_path, AutomatonManifest(format=AUTOMATON_FORMAT, phases=entries))
+    _write_json_atomic(op_dir / MARKER_FILE, {"fingerprint": operator_print})
+    return record
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def train_skills(demonstrations: Sequence[Demonstration], abstraction: Abstraction,
+                 graph: TransitionGraph, out_dir: str | Path,
+                 config: TrainingConfig | None = None, *, progress: bool = True,
+                 say: Progress | None = None) -> SkillLibraryManifest:
+    """Train every operator of ``abstraction.domain`` and write the skill library.
+
+    ``graph`` is the graph the abstraction was learned from (its edges name their
+    supporting demonstrations). Re-running with the same inputs skips finished parts; an
+    interrupted run (Ctrl-C) leaves the finished parts and resumes from them. Raises
+    :class:`TrainingError` / :class:`~bop_core.errors.DemonstrationError` naming the
+    demonstration, operator or field when inputs do not fit, before any training.
+    """
+    from bop_core.planning.pddl_io import write_domain
+
+    config = config or TrainingConfig()
+    tell = say or (lambda _m: None)
+    started = time.perf_counter()
+    if not demonstrations:
+        raise DemonstrationError("no demonstrations given; skills need at least one per "
+                                 "operator")
+    by_id: dict[str, Demonstration] = {}
+    for demo in demonstrations:
+        if demo.id in by_id:
+            raise DemonstrationError(f"duplicate demonstration id {demo.id!r}", demo.id)
+        validate_demonstration(demo, source=demo.id)
+        by_id[demo.id] = demo
+    rho = object_entity_map(abstraction, graph, demonstrations)
+    bindings = operator_bindings(abstraction, graph, demonstrations, rho)
+    missing = sorted(name for name, rows in bindings.items() if not rows)
+    if missing:
+        raise TrainingError(f"operators {missing} have no demonstration in graph "
+                            f"{graph.name!r}; demonstrate them or relearn the domain")
+    labels = _entity_labels(demonstrations)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from bop_core.graph.io import atomic_write_text
+
+    atomic_write_text(out / "domain.pddl", write_domain(abstraction.domain))
+    records: dict[str, OperatorRecord] = {}
+    operators = list(abstraction.domain.actions)
+    iterator: Any = operators
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+
+            iterator = tqdm(operators, desc="operators", unit="operator")
+        except ImportError:
+            iterator = operators
+    for action in iterator:
+        records[action.name] = train_operator(action, bindings[action.name], by_id, out, config,
+                                              progress=progress, say=tell)
+    manifest = SkillLibraryManifest(object_entities=rho, entity_labels=labels, operators=records,
+                                    config=config,
+                                    seconds=round(time.perf_counter() - started, 3))
+    _write_json_atomic(out / LIBRARY_FILE, manifest)
+    return manifest
+
+
+def _entity_labels(demonstrations: Sequence[Demonstration]) -> dict[str, str]:
+    labels: dict[str, str] = {}
+    for demo in demonstrations:
+        for entity, label in dict(demo.metadata.get("entity_labels") or {}).items():
+            if labels.setdefault(str(entity), str(label)) != str(label):
+                raise DemonstrationError(f"demonstration {demo.id!r}: entity {entity!r} has label "
+                                         f"{label!r} here and {labels[entity]!r} elsewhere",
+                                         demo.id)
+    for demo in demonstrations:
+        for entity in _demo_entities(demo):
+            if entity not in labels:
+                raise DemonstrationError(
+                    f"demonstration {demo.id!r}: entity {entity!r} has no perception label; "
+                    "record metadata['entity_labels'] = {entity: label}", demo.id)
+    return labels
+
+
+# --- loading --------------------------------------------------------------------------------
+class SkillLibrary(BaseModel):
+    """A loaded skill library: the manifest, its domain and the directory it lives in."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True, frozen=True)
+    directory: Path
+    manifest: SkillLibraryManifest
+    domain: Domain
+
+    def layout(self, operator: str) -> ObservationLayout:
+        """The saved oracle layout of ``operator``."""
+        return ObservationLayout.load(self.directory / self._record(operator).layout)
+
+    def automaton(self, operator: str, device: str = "cpu") -> Any:
+        """The operator's :class:`~bop_core.skills.automaton.SkillAutomaton`, checked
+        against its saved layout and the domain's operator."""
+        from bop_core.skills.automaton import SkillAutomaton
+
+        layout = self.layout(operator)
+        expected = operator_entities(self.domain.action(operator))
+        if tuple(expected) != layout.entities:
+            raise PolicyFileError(
+                f"layout of operator {operator!r} covers entities {layout.entities} but the "
+                f"domain's operator uses {tuple(expected)}; the skills were trained for "
+                "another domain, retrain them", source=self.directory / self._record(operator).layout)
+        return SkillAutomaton.load(self.directory / self._record(operator).automaton,
+                                   expected_layout=layout, device=device)
+
+    def _record(self, operator: str) -> OperatorRecord:
+        if operator not in self.manifest.operators:
+            raise PolicyFileError(f"no skill was trained for operator {operator!r}; trained: "
+                                  f"{sorted(self.manifest.operators)}",
+                                  source=self.directory / LIBRARY_FILE)
+        return self.manifest.operators[operator]
+
+
+def load_skill_library(directory: str | Path) -> SkillLibrary:
+    """Read ``skills.json`` and ``domain.pddl``; errors name the file and field."""
+    from bop_core.planning.pddl_io import read_domain
+
+    root = Path(directory)
+    path = root / LIBRARY_FILE
+    if not path.is_file():
+        raise PolicyFileError(f"{LIBRARY_FILE} is missing: not a skill library (train one with "
+                              "`bop train`) or training did not finish", source=path)
+    try:
+        manifest = SkillLibraryManifest.model_validate_json(path.read_text(encoding="utf-8"))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(p) for p in first["loc"]) or "skills.json"
+        raise PolicyFileError(f"field {field!r}: {first['msg']}", source=path) from exc
+    if manifest.format != LIBRARY_FORMAT or manifest.format_version != LIBRARY_FORMAT_VERSION:
+        raise PolicyFileError(f"format {manifest.format!r} version {manifest.format_version}; "
+                              f"this build reads {LIBRARY_FORMAT!r} version "
+                              f"{LIBRARY_FORMAT_VERSION}", source=path)
+    try:
+        domain = read_domain(root / manifest.domain_file)
+    except InputFormatError as exc:
+        raise PolicyFileError(f"the library's domain cannot be read: {exc}",
+                              source=root / manifest.domain_file) from exc
+    unknown = sorted(set(manifest.operators) - {a.name for a in domain.actions})
+    if unknown:
+        raise PolicyFileError(f"operators {unknown} are not actions of the library's domain",
+                              source=path)
+    return SkillLibrary(directory=root, manifest=manifest, domain=domain)
