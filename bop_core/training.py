@@ -598,7 +598,8 @@ class SkillLibrary(BaseModel):
             raise PolicyFileError(
                 f"layout of operator {operator!r} covers entities {layout.entities} but the "
                 f"domain's operator uses {tuple(expected)}; the skills were trained for "
-                "another domain, retrain them", source=self.directory / self._record(operator).layout)
+                "another domain, retrain them",
+                source=self.directory / self._record(operator).layout)
         return SkillAutomaton.load(self.directory / self._record(operator).automaton,
                                    expected_layout=layout, device=device)
 

@@ -318,7 +318,10 @@ class ASPAbstractionSolver:
             refuted = None
             for g in pending:
                 say(f"verifying the model on {g.name} ({len(g.nodes)} nodes)")
-                found = self.find_valuation(model.domain, labels, g, deadline=deadline)
+                # a larger instance has more entities, but not arbitrarily many more
+                most = min(self.max_objects, 2 * max(len(o) for o in objects.values()) + 4)
+                found = self.find_valuation(model.domain, labels, g, deadline=deadline,
+                                            max_objects=most)
                 if found is None:
                     refuted = g
                     break
@@ -392,9 +395,12 @@ class ASPAbstractionSolver:
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         refuted: set[SearchConfig] = set()
         call_time = self.call_time_s
-        # passes over the tiers with a growing per-call time; refuted tiers are skipped
+        # iterative deepening: pass j tries the first j + 2 tiers with base * 2**j seconds
+        # each, so small models get more time before larger (costlier) tiers are grounded;
+        # refuted tiers are skipped
+        width = 2
         while len(refuted) < len(configs):
-            for config in configs:
+            for config in configs[:width]:
                 if config in refuted:
                     continue
                 remaining = None if deadline is None else deadline - time.perf_counter()
@@ -430,6 +436,7 @@ class ASPAbstractionSolver:
                              "ground_s": round(out.ground_s, 3)}
                     return out.model, stats
             call_time *= 2
+            width += 1
         return None, {}
 
     # ------------------------------------------------------------------ verification
@@ -453,7 +460,7 @@ class ASPAbstractionSolver:
 
     def find_valuation(self, domain: Domain, labels: Sequence[str], graph: TransitionGraph,
                        *, deadline: float | None = None, radius: int = 2,
-                       max_candidates: int = 30,
+                       max_candidates: int = 12, max_objects: int | None = None,
                        ) -> tuple[dict[int, frozenset[Atom]], list[str]] | None:
         """Objects and node valuations under which ``domain`` regenerates ``graph``.
 
@@ -468,7 +475,7 @@ class ASPAbstractionSolver:
         max_k = max((len(a.parameters) for a in domain.actions), default=0)
         bits = math.log2(max(len(graph.nodes), 1))
         fluent_atoms = sum(1 for _ in domain.predicates)
-        for n in range(1, self.max_objects + 1):
+        for n in range(1, (max_objects or self.max_objects) + 1):
             if any(n ** max_k < d for d in degree.values()) or \
                     fluent_atoms * n ** max((p.arity for p in domain.predicates), default=0) < bits:
                 continue

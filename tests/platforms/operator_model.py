@@ -1,10 +1,11 @@
 """The scripted human operator of the slider panel: records skill demonstrations.
 
-Two skills, each in three motion phases (what segmentation should recover):
+Two skills, each in four motion phases (what segmentation should recover):
 
-- ``switch_on(s)``: approach the knob handle of ``s`` in its off detent (saturated
-  proportional law), drag it along the housing axis by the full travel, lift to the
-  hover height;
+- ``switch_on(s)``: move above the knob handle of ``s`` in its off detent (saturated
+  proportional law in the horizontal plane), descend onto it, drag it along the housing
+  axis by the full travel (pushing along the axis while a proportional term keeps the
+  hand on the handle), lift to the hover height;
 - ``switch_off(s)``: the same from the on detent, dragging the other way.
 
 Expert references carry small Gaussian noise (``noise_m`` per axis, metres per period);
@@ -32,11 +33,17 @@ from platforms.slider_panel import (
 SKILLS = ("switch_on", "switch_off")
 HINTS = ("A state is which slider of the panel is switched on (at most one can be); "
          "where the panel stands on the table does not matter.")
-APPROACH_GAIN = 0.4  # 1/period
-APPROACH_SPEED = 0.015  # m/period
-APPROACH_TOLERANCE = 0.002  # m: the approach phase ends this close to the handle
-DRAG_SPEED = 0.012  # m/period
-LIFT_SPEED = 0.012  # m/period
+APPROACH_GAIN = 0.5  # 1/period
+APPROACH_SPEED = 0.012  # m/period
+APPROACH_TOLERANCE = 0.003  # m: the approach phase ends this close to the handle
+DRAG_SPEED = 0.008  # m/period
+LIFT_SPEED = 0.008  # m/period
+DESCEND_SPEED = 0.008  # m/period
+
+
+def _capped(step: np.ndarray, limit: float) -> np.ndarray:
+    norm = float(np.linalg.norm(step))
+    return step * (limit / norm) if norm > limit else step
 
 
 def vocabulary() -> SkillVocabulary:
@@ -52,7 +59,6 @@ class ScriptedOperator:
             raise ValueError(f"unknown skill {skill!r}; skills are {SKILLS}")
         self.skill, self.slider, self.rng, self.noise = skill, slider, rng, noise_m
         self.phase = "approach"
-        self.remaining = 0
         self.start_knob: float | None = None
 
     def __call__(self, sim: SliderPanelSimulator, _t: int) -> np.ndarray | None:
@@ -60,27 +66,30 @@ class ScriptedOperator:
         ee = sim.scene.ee_position
         if self.start_knob is None:
             self.start_knob = slider.knob
+        direction = 1.0 if self.skill == "switch_on" else -1.0
         if self.phase == "approach":
-            target = slider.handle(self.start_knob)
-            offset = target - ee
-            if float(np.linalg.norm(offset)) < APPROACH_TOLERANCE:
-                self.phase, self.remaining = "drag", int(round(TRAVEL / DRAG_SPEED))
-            else:
+            # above the handle at the current height
+            offset = slider.handle(self.start_knob) - ee
+            offset[2] = 0.0
+            if float(np.linalg.norm(offset)) >= APPROACH_TOLERANCE:
+                return self._noisy(_capped(APPROACH_GAIN * offset, APPROACH_SPEED))
+            self.phase = "descend"
+        if self.phase == "descend":
+            offset = slider.handle(self.start_knob) - ee
+            if offset[2] < -APPROACH_TOLERANCE:
                 step = APPROACH_GAIN * offset
-                norm = float(np.linalg.norm(step))
-                if norm > APPROACH_SPEED:
-                    step *= APPROACH_SPEED / norm
+                step[2] = max(offset[2], -DESCEND_SPEED)
                 return self._noisy(step)
+            self.phase = "drag"
         if self.phase == "drag":
-            if self.remaining > 0:
-                self.remaining -= 1
-                direction = 1.0 if self.skill == "switch_on" else -1.0
-                return self._noisy(direction * DRAG_SPEED * slider.axis)
+            if direction * slider.knob < TRAVEL / 2 - 1e-9:
+                # keep the hand on the knob handle and push it along the housing axis
+                push = direction * DRAG_SPEED * slider.axis
+                return self._noisy(_capped(push + APPROACH_GAIN * (slider.handle() - ee),
+                                           APPROACH_SPEED))
             self.phase = "lift"
-            self.remaining = int(np.ceil((HOVER_HEIGHT - HANDLE_HEIGHT) / LIFT_SPEED))
-        if self.phase == "lift" and self.remaining > 0:
-            self.remaining -= 1
-            return self._noisy(np.array([0.0, 0.0, LIFT_SPEED]))
+        if self.phase == "lift" and ee[2] < HOVER_HEIGHT - 1e-9:
+            return self._noisy(np.array([0.0, 0.0, min(LIFT_SPEED, HOVER_HEIGHT - ee[2])]))
         return None
 
     def _noisy(self, displacement: np.ndarray) -> np.ndarray:
@@ -95,6 +104,12 @@ def demonstrate(skill: str, slider: str, seed: int, demo_id: str) -> Demonstrati
     """
     rng = np.random.default_rng(seed)
     scene = sample_scene(rng, on=slider if skill == "switch_off" else None)
+    others = [name for name in scene.sliders if name != slider]
+    if rng.random() < 0.5:
+        # start where the previous skill of a task would have left the hand: above a slider
+        above = scene.sliders[others[int(rng.integers(len(others)))]].handle()
+        scene.ee_position = np.array([above[0], above[1], HOVER_HEIGHT])
+    scene.ee_position[2] = rng.uniform(HOVER_HEIGHT - 0.04, HOVER_HEIGHT + 0.01)
     return record_demonstration(scene, ScriptedOperator(skill, slider, rng), demo_id=demo_id,
                                 skill=skill, entities=[slider])
 

@@ -38,8 +38,8 @@ class BaseControlGains(BaseModel):
     """Gains of eqs. 9-10: ``K1`` (1/m^2), ``K2`` (1/s), ``k_v`` (m s), ``v_min`` (m/s)."""
 
     model_config = ConfigDict(frozen=True)
-    k1: float = Field(default=0.9, gt=0)
-    k2: float = Field(default=1.1, gt=0)
+    k1: float = Field(default=1.5, gt=0)
+    k2: float = Field(default=1.5, gt=0)
     k_v: float = Field(default=2.0, ge=0)
     v_min: float = Field(default=0.08, ge=0)
 

@@ -1,13 +1,16 @@
 """The forklift's control reference (the policy's action space) and how the prior tracks it.
 
-A control reference is a vector (4,) ``[dx, dy, dtheta, dz]`` (m, m, rad, m): the fork-tip
-target for the next control period, given relative to the current fork-tip frame ``F``
-(:mod:`bop_forklift_adapt.sim.actuators`; unshifted, at the tine tips): the target's
-planar pose in ``F`` is ``(dx, dy, dtheta)`` and its height is ``z_T + dz``. Because ``F``
+A control reference is a vector (5,) ``[dx, dy, dtheta, dz, dgamma]`` (m, m, rad, m, rad):
+the fork-tip target for the next control period, given relative to the current fork-tip
+frame ``F`` (:mod:`bop_forklift_adapt.sim.actuators`; unshifted, at the tine tips): the
+target's planar pose in ``F`` is ``(dx, dy, dtheta)``, its height is ``z_T + dz``, and the
+vehicle's articulation at the target is ``gamma + dgamma``. Because ``F``
 excludes the side shift, ``dy`` is the lateral position the forks should be at, which the
 side shift takes up directly (eq. 11, ``s_d = y'_P``); ``dx`` is the distance to drive in
-the period (forks first when positive, reversing when negative) and ``dtheta`` the heading
-change. Entries beyond :data:`REFERENCE_LIMITS` are clipped (actuator saturation).
+the period and ``dtheta`` the heading change. ``dgamma`` only matters when reversing: it
+places the front-axle goal of the mirrored controller (eqs. 8-10 themselves have no
+articulation goal). Entries beyond
+:data:`REFERENCE_LIMITS` are clipped (actuator saturation).
 
 Tracking one period (:class:`PeriodTracker`): at the period start the target pose
 ``T_W_F ⊕ (dx, dy, dtheta)`` is fixed in the world. At every physics step
@@ -16,9 +19,15 @@ Tracking one period (:class:`PeriodTracker`): at the period start the target pos
 - the base gets eqs. 8-10 toward the rear-axle goal under the target (the rear-axle pose
   whose unshifted fork tip is at the target), with reference speed
   ``v_R = -e_x / period`` (clipped to the speed limit) fixed at the period start, until
-  the rear axle reaches the goal line (``e_x`` changes sign), where it stops. When
-  reversing, the mirrored form of eqs. 8-10 (:func:`~bop_forklift_adapt.control.base.
-  base_control`) places the front-axle goal with the articulation at the period start.
+  the rear axle reaches the goal line (``e_x`` changes sign), where it stops.
+
+Direction of travel: forks first when the goal lies ahead of both axles (both axles'
+eq. 8 ``e_x`` negative), reversing when it lies behind both; when the axles disagree (a
+target rotated a lot relative to the vehicle) the previous direction is kept, so the
+tracker has this one bit of state (``reset`` sets it to forks first). Reversing, the
+mirrored form of eqs. 8-10 (:func:`~bop_forklift_adapt.control.base.base_control`)
+tracks the front axle toward the goal's front axle (rear-axle goal with articulation
+``gamma + dgamma``), and the speed and the stop use that front-axle ``e_x``.
 """
 
 from __future__ import annotations
@@ -37,29 +46,31 @@ from bop_forklift_adapt.sim.actuators import (
     vehicle_pose_for_tip,
 )
 from bop_forklift_adapt.sim.planar import Planar, compose
-from bop_forklift_adapt.sim.vehicle import VehicleParams, VehicleState
+from bop_forklift_adapt.sim.vehicle import VehicleParams, VehicleState, front_axle_pose
 
 #: Names and units of the control reference entries (``Demonstration.metadata``).
-REFERENCE_NAMES = ("dx", "dy", "dtheta", "dz")
-REFERENCE_UNITS = ("m", "m", "rad", "m")
+REFERENCE_NAMES = ("dx", "dy", "dtheta", "dz", "dgamma")
+REFERENCE_UNITS = ("m", "m", "rad", "m", "rad")
+REFERENCE_SIZE = len(REFERENCE_NAMES)
 #: Largest magnitude of each entry per control period.
-REFERENCE_LIMITS = np.array([0.15, 0.30, 0.20, 0.10])
+REFERENCE_LIMITS = np.array([1.0, 1.5, 0.8, 0.3, 1.4])
 #: Longitudinal distances below this (m) count as reached.
 ARRIVAL_TOLERANCE = 1e-3
 
 
 def validate_reference(reference: np.ndarray | list[float]) -> np.ndarray:
-    """The reference as a float array (4,), clipped to :data:`REFERENCE_LIMITS`.
+    """The reference as a float array (5,), clipped to :data:`REFERENCE_LIMITS`.
 
     Raises :class:`ControlError` for a wrong shape or non-finite entries.
     """
     try:
         array = np.asarray(reference, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ControlError(f"control reference must be 4 numbers {REFERENCE_NAMES}: {exc}") \
-            from exc
-    if array.shape != (4,):
-        raise ControlError(f"control reference must have shape (4,) = {REFERENCE_NAMES} "
+        raise ControlError(f"control reference must be {REFERENCE_SIZE} numbers "
+                           f"{REFERENCE_NAMES}: {exc}") from exc
+    if array.shape != (REFERENCE_SIZE,):
+        raise ControlError(f"control reference must have shape ({REFERENCE_SIZE},) = "
+                           f"{REFERENCE_NAMES} "
                            f"({', '.join(REFERENCE_UNITS)}), got shape {array.shape}")
     if not np.all(np.isfinite(array)):
         raise ControlError(f"control reference has non-finite entries {array.tolist()}; "
@@ -68,12 +79,14 @@ def validate_reference(reference: np.ndarray | list[float]) -> np.ndarray:
 
 
 def reference_between(tip: tuple[float, float, float, float],
-                      target: tuple[float, float, float, float]) -> np.ndarray:
-    """The (unclipped) reference that moves fork tip ``q_T`` to ``target`` (x, y, theta, z)."""
+                      target: tuple[float, float, float, float], dgamma: float = 0.0
+                      ) -> np.ndarray:
+    """The (unclipped) reference (5,) that moves fork tip ``q_T`` to ``target``
+    ``(x, y, theta, z)`` with articulation change ``dgamma``."""
     c, s = math.cos(tip[2]), math.sin(tip[2])
     dx, dy = target[0] - tip[0], target[1] - tip[1]
     dtheta = math.atan2(math.sin(target[2] - tip[2]), math.cos(target[2] - tip[2]))
-    return np.array([c * dx + s * dy, -s * dx + c * dy, dtheta, target[3] - tip[3]])
+    return np.array([c * dx + s * dy, -s * dx + c * dy, dtheta, target[3] - tip[3], dgamma])
 
 
 class LowLevelCommand(tuple):
@@ -98,27 +111,53 @@ class PeriodTracker:
         self.period = period
         self.target: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.goal: Planar = (0.0, 0.0, 0.0)
+        self.direction = 1
         self.goal_gamma = 0.0
         self.reference_speed = 0.0
 
+    def reset(self) -> None:
+        """Forget the direction of travel (forks first) at the start of an episode."""
+        self.direction = 1
+
     def begin(self, reference: np.ndarray, state: VehicleState, fork_state: ForkState) -> None:
-        """Fix the period's target from a validated reference (4,)."""
+        """Fix the period's target from a validated reference (5,)."""
         tip = fork_tip_pose(state.pose, fork_state, self.forks)
         planar = compose((tip[0], tip[1], tip[2]), (float(reference[0]), float(reference[1]),
                                                     float(reference[2])))
         self.target = (planar[0], planar[1], planar[2], tip[3] + float(reference[3]))
         self.goal = vehicle_pose_for_tip(planar, self.forks)
-        self.goal_gamma = state.gamma
-        e_x, _, _ = body_frame_error(state.pose, self.goal)
+        self.goal_gamma = state.gamma + float(reference[4])
+        rear_e_x = body_frame_error(state.pose, self.goal)[0]
+        front_e_x = self._front_e_x(state)
+        if rear_e_x < -ARRIVAL_TOLERANCE and front_e_x < -ARRIVAL_TOLERANCE:
+            self.direction = 1
+        elif rear_e_x > ARRIVAL_TOLERANCE and front_e_x > ARRIVAL_TOLERANCE:
+            self.direction = -1
+        e_x = self._tracked_e_x(state)
         speed = -e_x / self.period if abs(e_x) > ARRIVAL_TOLERANCE else 0.0
+        if speed * self.direction < 0.0:
+            speed = 0.0
         self.reference_speed = float(np.clip(speed, -self.vehicle.max_speed,
                                              self.vehicle.max_speed))
+
+    def _front_e_x(self, state: VehicleState) -> float:
+        """Eq. 8's ``e_x`` of the front axle w.r.t. the goal's front axle (the point the
+        mirrored controller tracks when reversing)."""
+        front = front_axle_pose(state.pose, state.gamma, self.vehicle)
+        goal_front = front_axle_pose(self.goal, self.goal_gamma, self.vehicle)
+        return body_frame_error(front, goal_front)[0]
+
+    def _tracked_e_x(self, state: VehicleState) -> float:
+        """``e_x`` of the tracked axle: the rear axle forward, the front axle reversing."""
+        if self.direction > 0:
+            return body_frame_error(state.pose, self.goal)[0]
+        return self._front_e_x(state)
 
     def command(self, state: VehicleState, fork_state: ForkState, dt: float) -> LowLevelCommand:
         """The low-level command for the physics step of ``dt`` seconds starting now."""
         tip = fork_tip_pose(state.pose, fork_state, self.forks)
         refs = fork_references(tip, self.target)
-        e_x, _, _ = body_frame_error(state.pose, self.goal)
+        e_x = self._tracked_e_x(state)
         v_ref = self.reference_speed
         if v_ref * -e_x <= 0.0 or abs(e_x) <= ARRIVAL_TOLERANCE:
             v_ref = 0.0

@@ -28,7 +28,7 @@ from bop_forklift_adapt.sim.vehicle import VehicleState
 class NavigationResult(BaseModel):
     """What a navigation run achieved: the final rear-axle error in the goal frame
     (``e_x``, ``e_y`` in m, ``e_theta`` in rad; eq. 8), the periods used, the path and the
-    control references applied (N, 4)."""
+    control references applied (N, 5)."""
 
     model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
     reached: bool
@@ -78,7 +78,7 @@ def navigate(simulator: ForkliftSimulator, goal: Planar, *, ignore: tuple[str, .
     reached = tracker.finished and float(np.hypot(error[0], error[1])) <= tolerance[0] and \
         abs(error[2]) <= tolerance[1]
     if not references:
-        references.append(np.zeros(4))
+        references.append(np.zeros(5))
     return NavigationResult(reached=reached, error=error, periods=periods, path=path,
                             references=np.array(references))
 

@@ -55,8 +55,9 @@ def deepest_penetration(points: np.ndarray, boxes: list[SolidBox],
                         axes: tuple[bool, bool, bool] = (True, True, True)) -> Penetration:
     """The point of ``points`` (N, 3) that penetrates deepest into any of ``boxes``.
 
-    ``axes`` restricts the exit directions considered to the x, y and/or z faces (e.g.
-    horizontal contacts only); faces a box does not allow as exits are never used.
+    Each point leaves through its nearest allowed face; ``axes`` then keeps only the
+    points whose exit is along the x, y and/or z axis (e.g. horizontal contacts only).
+    Faces a box does not allow as exits are never used.
     """
     best = NO_PENETRATION
     if len(points) == 0 or not boxes:
@@ -75,12 +76,11 @@ def deepest_penetration(points: np.ndarray, boxes: list[SolidBox],
         pts = points[inside]
         depths = np.column_stack((pts[:, 0] - low[0], high[0] - pts[:, 0], pts[:, 1] - low[1],
                                   high[1] - pts[:, 1], pts[:, 2] - low[2], high[2] - pts[:, 2]))
-        allowed = np.array(box.exits) & np.repeat(np.array(axes), 2)
-        if not allowed.any():
-            continue
+        allowed = np.array(box.exits)
         depths[:, ~allowed] = np.inf
         face = np.argmin(depths, axis=1)
         depth = depths[np.arange(len(pts)), face]
+        depth = np.where(np.repeat(np.array(axes), 2)[face], depth, 0.0)
         k = int(np.argmax(depth))
         if depth[k] > best.depth:
             best = Penetration(float(depth[k]), FACE_DIRECTIONS[face[k]].copy(), box.name,
@@ -126,18 +126,19 @@ def pallet_outline_points(geometry: PalletGeometry, spacing: float = 0.1) -> np.
 def tine_surface_points(params: ForkParams, spacing: float = 0.04) -> np.ndarray:
     """Points (N, 3) on both tines' surfaces in the carriage frame ``C``.
 
-    Eight lines along each tine (the four long edges and the middles of the four faces)
-    plus a 3 x 3 grid on each tip face.
+    Twelve lines along each tine (three across, at four heights: 1 mm inside the lower
+    and upper faces and at the thirds) plus a 3 x 4 grid on each tip face.
     """
     points = []
     xs = np.linspace(0.0, params.tine_length, int(round(params.tine_length / spacing)) + 1)
     for low, high in tine_boxes(params):
         y0, y1, z0, z1 = low[1], high[1], low[2], high[2]
-        ym, zm = (y0 + y1) / 2, (z0 + z1) / 2
-        for y, z in ((y0, z0), (y0, z1), (y1, z0), (y1, z1), (ym, z0), (ym, z1), (y0, zm),
-                     (y1, zm)):
-            points.extend((x, y, z) for x in xs)
-        points.extend((params.tine_length, y, z) for y in (y0, ym, y1) for z in (z0, zm, z1))
+        ys = (y0, (y0 + y1) / 2, y1)
+        zs = (z0 + 1e-3, z0 + (z1 - z0) / 3, z0 + 2 * (z1 - z0) / 3, z1 - 1e-3)
+        for y in ys:
+            for z in zs:
+                points.extend((x, y, z) for x in xs)
+        points.extend((params.tine_length, y, z) for y in ys for z in zs)
     return np.array(points, dtype=float)
 
 

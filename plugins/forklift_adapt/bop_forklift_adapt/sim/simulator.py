@@ -2,8 +2,8 @@
 
 Time advances in control periods of ``control_period`` seconds (default 0.1 s, 10 Hz),
 each split into ``physics_substeps`` physics steps. :meth:`ForkliftSimulator.step` takes a
-control reference (:mod:`bop_forklift_adapt.control.reference`: ``[dx, dy, dtheta, dz]``
-of the fork-tip target in the fork-tip frame) and tracks it with the control prior (eqs.
+control reference (:mod:`bop_forklift_adapt.control.reference`: ``[dx, dy, dtheta, dz,
+dgamma]``, the fork-tip target in the fork-tip frame) and tracks it with the control prior (eqs.
 8-11) for one period; :meth:`ForkliftSimulator.drive` applies raw actuator commands
 instead. After each period the sensors are sampled: :meth:`observe` returns what the
 robot knows (odometry, fork encoders, GNSS, pallet detections), :meth:`truth` what really
@@ -196,6 +196,7 @@ class ForkliftSimulator:
             height = 0.0 if spec.support == "ground" else self.scene.truck(spec.support).bed_height
             self.pallets.append(PalletBody.from_spec(spec, height))
         self.contacts.reset()
+        self.tracker.reset()
         self._ready = True
         self._observation = self._sense()
         return self._observation
@@ -207,7 +208,7 @@ class ForkliftSimulator:
 
     # --- stepping ---------------------------------------------------------------------
     def step(self, reference: np.ndarray | list[float]) -> ForkliftObservation:
-        """Track one control reference ``[dx, dy, dtheta, dz]`` for one control period.
+        """Track one control reference ``[dx, dy, dtheta, dz, dgamma]`` for one period.
 
         Raises :class:`~bop_core.errors.ControlError` for a malformed reference."""
         self._require_ready("step")

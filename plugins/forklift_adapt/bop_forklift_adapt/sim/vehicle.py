@@ -116,6 +116,15 @@ def front_axle_pose(pose: Planar, gamma: float, params: VehicleParams) -> Planar
             jy - params.l_front * math.sin(theta_front), theta_front)
 
 
+def rear_pose_for_front(front: Planar, gamma: float, params: VehicleParams) -> Planar:
+    """The rear-axle pose whose front axle is at ``front`` with articulation ``gamma``
+    (the inverse of :func:`front_axle_pose`)."""
+    jx = front[0] + params.l_front * math.cos(front[2])
+    jy = front[1] + params.l_front * math.sin(front[2])
+    theta = wrap_angle(front[2] + gamma)
+    return (jx + params.l_rear * math.cos(theta), jy + params.l_rear * math.sin(theta), theta)
+
+
 def body_rectangles(pose: Planar, gamma: float, params: VehicleParams
                     ) -> list[tuple[Planar, float, float]]:
     """The two bodies as ``(centre pose, length, width)`` rectangles in the world.

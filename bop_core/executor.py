@@ -1,0 +1,623 @@
+"""Algorithm 1 (paper 4.5): plan, then run each operator's skill closed-loop on the platform.
+
+For a task ``(s0, sg)`` over the learned domain (objects are the entity names of the scene,
+e.g. through rho of the training scene, :attr:`SkillLibraryManifest.object_entities`):
+
+1. plan ``P = [o_1, ...]`` with the planner (Fast Downward by default);
+2. for each operator: ground its entities (perception -> :func:`~bop_core.grounding.ground_entities`
+   -> rho), then run the operator's SkillPolicy closed-loop: oracle observation (eq. 22)
+   -> ``select_action`` -> expand the pruned dims -> clamp to the platform's limits ->
+   ``platform.apply`` -> new observation -> ``termination(H_t)``; a skill automaton moves
+   through its phases and is complete when its last phase terminates;
+3. apply the operator's effects to the symbolic state; succeed when ``s |= sg``.
+
+Beyond the paper's open loop: when a :class:`StateEvaluator` is available (a platform with
+``evaluate_state()``, or :class:`SnapshotStateEvaluator` over the training snapshots), the
+executor compares the observed symbolic state with the expected one before every operator
+and at the end, and replans from the observed state on a mismatch (at most
+``ExecutorConfig.max_replans`` times).
+
+Safety: actions are clamped to ``platform.action_limits()`` when the platform has it;
+every operator has a step and an optional wall-clock limit; every phase of an automaton
+has its own step limit; whatever happens (success, failure, an exception, Ctrl-C) the run
+ends with ``platform.stop()``. Skills, layouts and the task are checked before the first
+command: a missing or corrupt policy, a layout that does not fit the domain or the
+platform, or a malformed goal raises a :class:`~bop_core.errors.BopError` and nothing is
+sent to the robot.
+
+Log: ``<run_dir>/execution.jsonl`` (written as ``execution.jsonl.partial`` and renamed when
+the run ends), one JSON object per line with ``kind`` = ``start``, ``plan``, ``check``,
+``grounding``, ``step`` (observation, policy action, sent action, termination probability,
+phase, operator), ``operator_end`` or ``outcome``, so a failure can be traced to
+perception, grounding, planning or a skill; ``<run_dir>/outcome.json`` holds the
+:class:`ExecutionOutcome`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from bop_core.data.demonstration import Demonstration, Snapshot
+from bop_core.errors import (
+    BopError,
+    ControlError,
+    PerceptionError,
+    PlanningError,
+    PlatformError,
+    PolicyError,
+)
+from bop_core.geometry import Pose, PoseEstimate
+from bop_core.graph.model import TransitionGraph
+from bop_core.grounding import Grounding, GroundingError, ground_entities
+from bop_core.oracle import ObservationLayout, OracleError, build_observation, expand_action
+from bop_core.planning.model import Atom, Domain, GroundAction, Plan, State
+from bop_core.planning.pddl_io import check_state
+from bop_core.planning.problems import problem_from_atoms
+
+FailedModule = Literal["perception", "grounding", "planning", "skill", "platform"]
+LOG_FILE = "execution.jsonl"
+OUTCOME_FILE = "outcome.json"
+
+
+class ExecutionError(BopError):
+    """The executor was given something it cannot run (before any robot command)."""
+
+
+@runtime_checkable
+class StateEvaluator(Protocol):
+    """An optional platform capability: the symbolic state seen by perception now.
+
+    Returns the ground atoms (learned-domain predicates over the task's object names) that
+    hold, or ``None`` when the state cannot be recognised (the executor then trusts the
+    symbolic state it tracks).
+    """
+
+    def evaluate_state(self) -> frozenset[Atom] | None: ...
+
+
+def bind_atoms(atoms: Iterable[Atom], binding: Mapping[str, str]) -> frozenset[Atom]:
+    """Lifted atoms of an operator grounded by ``binding`` (parameter -> object)."""
+    return frozenset(Atom(a.predicate, tuple(binding.get(x, x) for x in a.args)) for a in atoms)
+
+
+def rename_atoms(atoms: Iterable[Atom], mapping: Mapping[str, str]) -> frozenset[Atom]:
+    """Atoms with every argument renamed through ``mapping`` (others unchanged), e.g. learned
+    objects -> entity names with rho of the training scene."""
+    return frozenset(Atom(a.predicate, tuple(mapping.get(x, x) for x in a.args)) for a in atoms)
+
+
+class SnapshotStateEvaluator:
+    """Recognises the symbolic state by matching the current scene with training snapshots.
+
+    Each node of the training ``graph`` has a representative snapshot
+    (``metadata['representative']`` = ``"<demonstration id>:<start|end>"``) and a valuation
+    in ``node_states`` (learned objects). :meth:`evaluate_state` asks
+    ``annotator.same_state(now, representative, hints)`` for every node and returns the
+    valuation of the node judged the same with the highest confidence (at least
+    ``min_confidence``), renamed through ``object_entities`` (rho); ``None`` when no node
+    matches. ``snapshot`` returns the platform's current :class:`Snapshot`.
+    """
+
+    def __init__(self, snapshot: Callable[[], Snapshot], annotator: Any, graph: TransitionGraph,
+                 node_states: Mapping[int, State], demonstrations: Sequence[Demonstration],
+                 object_entities: Mapping[str, str], *, hints: str = "",
+                 min_confidence: float = 0.6):
+        by_id = {d.id: d for d in demonstrations}
+        self._snapshot = snapshot
+        self._annotator = annotator
+        self._hints = hints
+        self._min_confidence = min_confidence
+        self._nodes: list[tuple[int, Snapshot, frozenset[Atom]]] = []
+        for node_id, node in sorted(graph.nodes.items()):
+            if node_id not in node_states:
+                continue
+            reference = str(node.metadata.get("representative", ""))
+            demo_id, _, boundary = reference.rpartition(":")
+            if demo_id not in by_id or boundary not in ("start", "end"):
+                raise ExecutionError(f"graph node {node_id}: representative snapshot "
+                                     f"{reference!r} is not a start/end of the given "
+                                     "demonstrations")
+            demo = by_id[demo_id]
+            self._nodes.append((node_id, demo.start if boundary == "start" else demo.end,
+                                rename_atoms(node_states[node_id], object_entities)))
+        if not self._nodes:
+            raise ExecutionError("SnapshotStateEvaluator: no graph node has a valuation")
+        self.last_node: int | None = None
+
+    def evaluate_state(self) -> frozenset[Atom] | None:
+        now = self._snapshot()
+        best: tuple[float, int, frozenset[Atom]] | None = None
+        for node_id, reference, state in self._nodes:
+            judgement = self._annotator.same_state(now, reference, self._hints)
+            if judgement.same and judgement.confidence >= self._min_confidence and (
+                    best is None or judgement.confidence > best[0]):
+                best = (judgement.confidence, node_id, state)
+        self.last_node = None if best is None else best[1]
+        return None if best is None else best[2]
+
+
+@dataclass
+class OperatorSkill:
+    """What the executor needs per operator: a SkillPolicy and its oracle layout.
+
+    ``threshold`` is tau for policies that are not skill automata (an automaton knows
+    when it is done).
+    """
+
+    policy: Any
+    layout: ObservationLayout
+    threshold: float = 0.5
+
+
+class ExecutorConfig(BaseModel):
+    """Limits and switches of one execution (steps are control periods)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_replans: int = Field(3, ge=0)
+    operator_step_limit: int = Field(2000, ge=1)
+    operator_time_limit_s: float | None = Field(None, gt=0)
+    check_states: bool = True
+    clamp_actions: bool = True
+    history_length: int = Field(512, ge=1)
+    planner_time_limit_s: float = Field(30.0, gt=0)
+    world_frame: str = "world"
+    ee_channel: str = "ee_pose"
+    log_observations: bool = True
+
+
+class OperatorOutcome(BaseModel):
+    """How one operator went: ``status`` ``completed`` (last phase terminated),
+    ``timed_out`` (a phase or the operator ran out of steps or time) or ``aborted``
+    (an error; ``reason`` says which)."""
+
+    index: int
+    operator: str
+    args: list[str]
+    status: Literal["completed", "timed_out", "aborted"]
+    steps: int
+    seconds: float
+    phases_completed: int = 0
+    effects_confirmed: bool | None = None
+    reason: str = ""
+
+
+class ExecutionOutcome(BaseModel):
+    """The result of :meth:`Executor.run`; ``failed_module`` attributes a failure."""
+
+    success: bool
+    failed_module: FailedModule | None = None
+    reason: str = ""
+    plans: list[list[str]] = []
+    operators: list[OperatorOutcome] = []
+    replans: int = 0
+    steps: int = 0
+    seconds: float = 0.0
+    final_state: list[str] = []
+    log_file: str | None = None
+
+
+class ExecutionLog:
+    """JSON lines in ``<run_dir>/execution.jsonl.partial``, renamed on :meth:`close`."""
+
+    def __init__(self, run_dir: Path | None):
+        self.path: Path | None = None
+        self._handle = None
+        if run_dir is not None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            self.path = run_dir / LOG_FILE
+            self._partial = run_dir / (LOG_FILE + ".partial")
+            self._handle = open(self._partial, "w", encoding="utf-8")
+
+    def write(self, kind: str, **fields: Any) -> None:
+        if self._handle is None:
+            return
+        record = {"kind": kind, **{k: _jsonable(v) for k, v in fields.items()}}
+        self._handle.write(json.dumps(record, allow_nan=True) + "\n")
+
+    def close(self) -> str | None:
+        if self._handle is None or self.path is None:
+            return None
+        self._handle.close()
+        self._handle = None
+        os.replace(self._partial, self.path)
+        return str(self.path)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if isinstance(value, frozenset | set):
+        return sorted(str(v) for v in value)
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+class _OperatorFailure(Exception):
+    """Internal: an operator could not run; carries the module to blame."""
+
+    def __init__(self, module: FailedModule, reason: str, outcome: OperatorOutcome | None = None):
+        super().__init__(reason)
+        self.module = module
+        self.reason = reason
+        self.outcome = outcome
+
+
+def _pose_from_row(row: np.ndarray, channel: str) -> Pose:
+    values = np.asarray(row, dtype=float).reshape(-1)
+    if values.shape != (7,):
+        raise PerceptionError(f"observation channel {channel!r} must be (7,) position + "
+                              f"quaternion, got shape {values.shape}")
+    if not np.isfinite(values).all():
+        raise PerceptionError(f"observation channel {channel!r} has NaN/inf: "
+                              f"{values.tolist()}; the end-effector pose is unusable")
+    return Pose(position=tuple(values[:3]), quaternion=tuple(values[3:]))
+
+
+class Executor:
+    """Runs tasks on ``platform`` with one skill per operator of ``domain`` (Algorithm 1).
+
+    ``skills`` maps every operator name of ``domain`` to an :class:`OperatorSkill`;
+    ``entity_labels`` gives the perception label of every object of the tasks (entity
+    name -> label). ``state_evaluator`` defaults to the platform when it has
+    ``evaluate_state``. ``relation_evaluators`` / ``anchors`` are passed to the grounding
+    (learned predicate -> callable over poses). Construction checks every skill against
+    the domain and the platform and raises before anything is sent to the robot.
+    """
+
+    def __init__(self, platform: Any, domain: Domain, skills: Mapping[str, OperatorSkill],
+                 entity_labels: Mapping[str, str], *, planner: Any = None,
+                 state_evaluator: StateEvaluator | None = None,
+                 relation_evaluators: Mapping[str, Callable[..., Any]] | None = None,
+                 anchors: Mapping[str, Any] | None = None,
+                 config: ExecutorConfig | None = None, run_dir: str | Path | None = None):
+        self.platform = platform
+        self.domain = domain
+        self.skills = dict(skills)
+        self.entity_labels = dict(entity_labels)
+        self.config = config or ExecutorConfig()
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.relation_evaluators = dict(relation_evaluators or {})
+        self.anchors = dict(anchors or {})
+        if state_evaluator is None and isinstance(platform, StateEvaluator):
+            state_evaluator = platform
+        self.state_evaluator = state_evaluator
+        if planner is None:
+            from bop_core.planning.fast_downward import FastDownwardPlanner
+
+            planner = FastDownwardPlanner()
+        self.planner = planner
+        self.limits = self._action_limits()
+        self._check_skills()
+
+    @classmethod
+    def from_library(cls, platform: Any, library: Any, **kwargs: Any) -> Executor:
+        """An executor over a trained :class:`~bop_core.training.SkillLibrary`: every
+        automaton is loaded (and checked against its layout) now."""
+        skills = {name: OperatorSkill(policy=library.automaton(name),
+                                      layout=library.layout(name))
+                  for name in library.manifest.operators}
+        return cls(platform, library.domain, skills, library.manifest.entity_labels, **kwargs)
+
+    # -- checks before anything moves ---------------------------------------------------
+    def _action_limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+        getter = getattr(self.platform, "action_limits", None)
+        if getter is None:
+            return None
+        low, high = (np.asarray(v, dtype=float) for v in (getter() if callable(getter)
+                                                          else getter))
+        if low.shape != high.shape or low.ndim != 1 or not (low <= high).all():
+            raise ExecutionError(f"platform {getattr(self.platform, 'name', '?')!r}: "
+                                 f"action_limits() must be two (m,) arrays with low <= high")
+        return low, high
+
+    def _check_skills(self) -> None:
+        from bop_core.oracle import operator_entities
+
+        missing = sorted({a.name for a in self.domain.actions} - set(self.skills))
+        if missing:
+            raise ExecutionError(f"no skill for operators {missing} of domain "
+                                 f"{self.domain.name!r}; train them (bop train) or pass them")
+        for name, skill in self.skills.items():
+            action = self.domain.action(name)
+            entities = tuple(operator_entities(action))
+            if skill.layout.entities != entities or skill.layout.operator != name:
+                raise OracleError(
+                    f"operator {name!r}: the skill's observation layout is for operator "
+                    f"{skill.layout.operator!r} with entities {skill.layout.entities}, the "
+                    f"domain's operator uses {entities}; retrain the skill for this domain")
+            if self.limits is not None and len(self.limits[0]) != skill.layout.action_size:
+                raise OracleError(
+                    f"operator {name!r}: the skill commands {skill.layout.action_size} action "
+                    f"dims but platform {getattr(self.platform, 'name', '?')!r} takes "
+                    f"{len(self.limits[0])}")
+            for method in ("reset", "select_action", "termination"):
+                if not callable(getattr(skill.policy, method, None)):
+                    raise PolicyError(f"operator {name!r}: the policy has no {method}(); it "
+                                      "must follow the SkillPolicy protocol")
+
+    def _check_task(self, state: frozenset[Atom], goal: frozenset[Atom]) -> list[str]:
+        objects = sorted(self.entity_labels)
+        check_state(self.domain, objects, state, "initial state")
+        check_state(self.domain, objects, goal, "goal")
+        return objects
+
+    # -- the run ------------------------------------------------------------------------
+    def run(self, goal: Iterable[Atom | str], initial_state: Iterable[Atom | str] | None = None,
+            *, name: str = "task") -> ExecutionOutcome:
+        """Execute the task ``(initial_state, goal)``; atoms use entity names.
+
+        Without ``initial_state`` the state evaluator supplies it. Malformed atoms raise
+        :class:`~bop_core.errors.PDDLError` and a missing initial state
+        :class:`ExecutionError`, both before any command. Everything that goes wrong
+        while running is reported in the returned outcome; the platform is stopped at the
+        end of every run (also on Ctrl-C, which is re-raised).
+        """
+        from bop_core.planning.problems import atoms_from_text
+
+        goal_atoms = atoms_from_text(goal, "goal")
+        if initial_state is not None:
+            state = atoms_from_text(initial_state, "initial state")
+        else:
+            observed = self._evaluate()
+            if observed is None:
+                raise ExecutionError("no initial state given and the state evaluator cannot "
+                                     "recognise the scene; pass initial_state")
+            state = observed
+        objects = self._check_task(state, goal_atoms)
+        started = time.perf_counter()
+        log = ExecutionLog(self.run_dir)
+        outcome = ExecutionOutcome(success=False, reason="not finished")
+        log.write("start", task=name, initial_state=state, goal=goal_atoms, objects=objects,
+                  config=self.config)
+        try:
+            outcome = self._execute(state, goal_atoms, objects, log, name)
+        except KeyboardInterrupt:
+            outcome.reason = "interrupted by the user"
+            raise
+        finally:
+            self._stop(log)
+            outcome.seconds = round(time.perf_counter() - started, 3)
+            log.write("outcome", **outcome.model_dump(mode="json"))
+            outcome.log_file = log.close()
+            if self.run_dir is not None:
+                from bop_core.graph.io import atomic_write_text
+
+                atomic_write_text(self.run_dir / OUTCOME_FILE,
+                                  outcome.model_dump_json(indent=2) + "\n")
+        return outcome
+
+    def _stop(self, log: ExecutionLog) -> None:
+        try:
+            self.platform.stop()
+        except BopError as exc:  # pragma: no cover - a platform that cannot stop
+            log.write("stop_failed", error=str(exc))
+
+    def _evaluate(self) -> frozenset[Atom] | None:
+        if self.state_evaluator is None or not self.config.check_states:
+            return None
+        return self.state_evaluator.evaluate_state()
+
+    def _plan(self, state: frozenset[Atom], goal: frozenset[Atom], objects: list[str],
+              name: str, log: ExecutionLog, outcome: ExecutionOutcome) -> list[GroundAction]:
+        problem = problem_from_atoms(self.domain, objects, state, goal, name=name)
+        plan: Plan = self.planner.plan(self.domain, problem, self.config.planner_time_limit_s)
+        steps = [str(s) for s in plan.steps]
+        outcome.plans.append(steps)
+        log.write("plan", state=state, goal=goal, steps=steps, planner=plan.planner)
+        return list(plan.steps)
+
+    def _execute(self, state: frozenset[Atom], goal: frozenset[Atom], objects: list[str],
+                 log: ExecutionLog, name: str) -> ExecutionOutcome:
+        outcome = ExecutionOutcome(success=False)
+        try:
+            queue = self._plan(state, goal, objects, name, log, outcome)
+        except PlanningError as exc:
+            return self._fail(outcome, "planning", str(exc), state)
+        #: bound (add, delete) effects of the operator that ran last, until checked
+        pending_effects: tuple[frozenset[Atom], frozenset[Atom]] | None = None
+        blame_skill = False
+        index = 0
+        while True:
+            observed = self._evaluate()
+            if observed is not None and pending_effects is not None:
+                added, deleted = pending_effects
+                confirmed = added <= observed and not (deleted - added) & observed
+                outcome.operators[-1].effects_confirmed = confirmed
+                blame_skill = not confirmed
+                pending_effects = None
+            if observed is not None and observed != state:
+                log.write("check", expected=state, observed=observed, mismatch=True)
+                if outcome.replans >= self.config.max_replans:
+                    module: FailedModule = "skill" if blame_skill else "planning"
+                    return self._fail(
+                        outcome, module, f"the observed state {sorted(map(str, observed))} "
+                        f"differs from the expected {sorted(map(str, state))} and all "
+                        f"{outcome.replans} replans are used up", observed)
+                outcome.replans += 1
+                state = observed
+                try:
+                    queue = self._plan(state, goal, objects, name, log, outcome)
+                except PlanningError as exc:
+                    return self._fail(outcome, "planning", str(exc), state)
+                continue
+            if observed is not None:
+                log.write("check", expected=state, observed=observed, mismatch=False)
+            if goal <= state:
+                outcome.success = True
+                outcome.final_state = sorted(str(a) for a in state)
+                return outcome
+            if not queue:
+                return self._fail(outcome, "planning", "the plan ended without reaching the "
+                                  "goal", state)
+            step = queue.pop(0)
+            action = self.domain.action(step.name)
+            binding = dict(zip(action.parameters, step.args, strict=True))
+            successor = action.apply(state, binding)
+            if successor is None:
+                return self._fail(outcome, "planning", f"{step} is not applicable in the "
+                                  f"expected state {sorted(map(str, state))}", state)
+            try:
+                record = self._run_operator(index, step, binding, state, log)
+            except _OperatorFailure as failure:
+                if failure.outcome is not None:
+                    outcome.operators.append(failure.outcome)
+                    outcome.steps += failure.outcome.steps
+                return self._fail(outcome, failure.module, failure.reason, state)
+            outcome.operators.append(record)
+            outcome.steps += record.steps
+            index += 1
+            pending_effects = (bind_atoms(action.add_effects, binding),
+                               bind_atoms(action.del_effects, binding))
+            state = successor
+
+    def _fail(self, outcome: ExecutionOutcome, module: FailedModule, reason: str,
+              state: frozenset[Atom]) -> ExecutionOutcome:
+        outcome.success = False
+        outcome.failed_module = module
+        outcome.reason = reason
+        outcome.final_state = sorted(str(a) for a in state)
+        return outcome
+
+    # -- one operator ---------------------------------------------------------------------
+    def _ground(self, layout: ObservationLayout, binding: Mapping[str, str],
+                state: frozenset[Atom]) -> tuple[Grounding, list[PoseEstimate]]:
+        detections = self._detections()
+        entities = [binding.get(e, e) for e in layout.entities]
+        unknown = [e for e in entities if e not in self.entity_labels]
+        if unknown:
+            raise GroundingError(f"entities {unknown} have no perception label; known: "
+                                 f"{sorted(self.entity_labels)}")
+        grounding = ground_entities(
+            detections, {e: self.entity_labels[e] for e in entities}, state,
+            self.relation_evaluators, anchors=self.anchors or None, allow_extra_detections=True)
+        return grounding, detections
+
+    def _detections(self) -> list[PoseEstimate]:
+        estimates = list(self.platform.perception.observe())
+        for estimate in estimates:
+            if estimate.frame != self.config.world_frame:
+                raise PerceptionError(
+                    f"track {estimate.track_id!r} is in frame {estimate.frame!r}; the executor "
+                    f"needs poses in {self.config.world_frame!r} (transform them first)")
+        return estimates
+
+    def _observation(self, layout: ObservationLayout, binding: Mapping[str, str],
+                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any]]:
+        raw = self.platform.observe()
+        if self.config.ee_channel not in raw:
+            raise PerceptionError(f"the platform's observation has no channel "
+                                  f"{self.config.ee_channel!r} (has {sorted(raw)})")
+        ee = _pose_from_row(raw[self.config.ee_channel], self.config.ee_channel)
+        poses = {e.track_id: e.pose for e in self._detections()}
+        obs = build_observation(layout, poses, ee, binding, grounding=grounding)
+        if not np.isfinite(obs).all():
+            raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
+        return obs, raw
+
+    def _clamp(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        if not np.isfinite(action).all():
+            raise PolicyError(f"the policy returned a non-finite action {action.tolist()}")
+        if self.limits is None or not self.config.clamp_actions:
+            return action, False
+        low, high = self.limits
+        clamped = np.clip(action, low, high)
+        return clamped, bool(np.any(clamped != action))
+
+    def _run_operator(self, index: int, step: GroundAction, binding: dict[str, str],
+                      state: frozenset[Atom], log: ExecutionLog) -> OperatorOutcome:
+        skill = self.skills[step.name]
+        layout = skill.layout
+        policy = skill.policy
+        started = time.perf_counter()
+        steps = 0
+
+        def result(status: Literal["completed", "timed_out", "aborted"], reason: str = ""
+                   ) -> OperatorOutcome:
+            finished = int(status == "completed")
+            phases = int(getattr(policy, "phase", 0)) + finished if hasattr(policy, "phase") \
+                else finished
+            return OperatorOutcome(index=index, operator=step.name, args=list(step.args),
+                                   status=status, steps=steps,
+                                   seconds=round(time.perf_counter() - started, 3),
+                                   phases_completed=phases, reason=reason)
+
+        try:
+            grounding, _ = self._ground(layout, binding, state)
+        except PerceptionError as exc:
+            raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
+        except GroundingError as exc:
+            raise _OperatorFailure("grounding", str(exc), result("aborted", str(exc))) from exc
+        log.write("grounding", operator=str(step), rho=grounding.mapping, score=grounding.score,
+                  ambiguous=grounding.ambiguous)
+        policy.reset()
+        history: deque[np.ndarray] = deque(maxlen=self.config.history_length)
+        try:
+            obs, raw = self._observation(layout, binding, grounding)
+        except (PerceptionError, OracleError) as exc:
+            raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
+        history.append(obs)
+        limit_s = self.config.operator_time_limit_s
+        while True:
+            if steps >= self.config.operator_step_limit or (
+                    limit_s is not None and time.perf_counter() - started > limit_s):
+                reason = (f"{step} did not terminate within {steps} steps"
+                          + (f" / {limit_s} s" if limit_s is not None else ""))
+                raise _OperatorFailure("skill", reason, result("timed_out", reason))
+            phase = getattr(policy, "phase", None)
+            phase_name = getattr(policy, "phase_name", None)
+            try:
+                reduced = np.asarray(policy.select_action(obs), dtype=float)
+                full = expand_action(layout, reduced)
+                sent, clamped = self._clamp(full)
+            except (PolicyError, OracleError) as exc:
+                raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
+            try:
+                self.platform.apply(sent)
+            except (ControlError, PlatformError) as exc:
+                raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
+            steps += 1
+            try:
+                next_obs, raw = self._observation(layout, binding, grounding)
+            except (PerceptionError, OracleError) as exc:
+                raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) \
+                    from exc
+            history.append(next_obs)
+            try:
+                probability = float(policy.termination(np.stack(history)))
+            except PolicyError as exc:
+                raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
+            info = getattr(policy, "last_info", None)
+            event = info.event if info is not None else None
+            log.write("step", operator=str(step), operator_index=index, step=steps,
+                      time=float(np.asarray(raw.get("time", math.nan))), phase=phase,
+                      phase_name=phase_name, event=event, termination=probability,
+                      observation=obs if self.config.log_observations else None,
+                      action_policy=reduced, action_sent=sent, clamped=clamped)
+            obs = next_obs
+            if getattr(policy, "timed_out", False):
+                reason = f"{step}: phase {phase_name} reached its step limit without terminating"
+                raise _OperatorFailure("skill", reason, result("timed_out", reason))
+            done = getattr(policy, "done", None)
+            if (done if done is not None else probability >= skill.threshold):
+                record = result("completed")
+                log.write("operator_end", **record.model_dump(mode="json"))
+                return record
