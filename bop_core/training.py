@@ -100,6 +100,7 @@ class TrainingConfig(BaseModel):
     offset_axes: tuple[str, ...] = ("x", "y", "z")
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
+    phase_min_fraction: float = Field(0.5, ge=0.0, le=1.0)
     ee_channel: str = "ee_pose"
     pose_prefix: str = "pose."
     device: str = "cpu"
@@ -138,6 +139,7 @@ class OperatorRecord(BaseModel):
     layout: str
     automaton: str
     phases: int
+    phase_min_steps: list[int] = []
     demonstrations: list[str]
     fingerprint: str
 
@@ -364,22 +366,23 @@ class PhaseData(BaseModel):
     actions: list[np.ndarray]
     termination: list[tuple[np.ndarray, np.ndarray]]
     longest: int
+    shortest: int
 
 
 def _phase_data(observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
                 breakpoints: Sequence[Sequence[int]], phase: int, delta: int) -> PhaseData:
     from bop_core.skills.termination import phase_termination_sequence
 
-    obs_parts, act_parts, term, longest = [], [], [], 0
+    obs_parts, act_parts, term, lengths = [], [], [], []
     for obs, act, bps in zip(observations, actions, breakpoints, strict=True):
         bounds = [0, *bps, len(obs)]
         start, end = bounds[phase], bounds[phase + 1]
         obs_parts.append(obs[start:end])
         act_parts.append(act[start:end])
-        longest = max(longest, end - start)
+        lengths.append(end - start)
         term.append(phase_termination_sequence(obs, list(bps), phase, delta))
     return PhaseData(observations=obs_parts, actions=act_parts, termination=term,
-                     longest=longest)
+                     longest=max(lengths), shortest=min(lengths))
 
 
 def _train_phase(data: PhaseData, layout: ObservationLayout, config: TrainingConfig,
@@ -463,9 +466,13 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     done = _read_json(op_dir / MARKER_FILE)
     if manifest_path.is_file() and done.get("fingerprint") == operator_print:
         tell(f"{action.name}: already trained, skipped")
-        return record
+        try:
+            return OperatorRecord.model_validate(done.get("record"))
+        except ValidationError:
+            pass  # an older marker: retrain the phases that need it (their markers hold)
     manifest_path.unlink(missing_ok=True)
     entries = []
+    min_steps = []
     for j in range(segmentation.n_phases):
         data = _phase_data(observations, actions, breakpoints, j, delta)
         phase_dir = automaton_dir / f"phase_{j:02d}"
@@ -480,6 +487,7 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
                                   fingerprint, progress)
         max_steps = math.ceil(config.phase_step_margin * data.longest) + config.phase_step_extra
         threshold = config.termination_config(layout).threshold
+        min_steps.append(int(config.phase_min_fraction * data.shortest))
         entries.append(PhaseManifest(name=f"phase_{j}", directory=f"phase_{j:02d}",
                                      max_steps=max_steps, threshold=threshold,
                                      termination="predictor"))
@@ -487,7 +495,9 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
         if stale.is_dir() and stale.name not in {e.directory for e in entries}:
             shutil.rmtree(stale)
     write_json(manifest_path, AutomatonManifest(format=AUTOMATON_FORMAT, phases=entries))
-    _write_json_atomic(op_dir / MARKER_FILE, {"fingerprint": operator_print})
+    record = record.model_copy(update={"phase_min_steps": min_steps})
+    _write_json_atomic(op_dir / MARKER_FILE, {"fingerprint": operator_print,
+                                              "record": record.model_dump(mode="json")})
     return record
 
 
@@ -575,6 +585,26 @@ def _entity_labels(demonstrations: Sequence[Demonstration]) -> dict[str, str]:
 
 
 # --- loading --------------------------------------------------------------------------------
+class MinimumDurationTermination:
+    """A phase termination that reports 0.0 until the phase has run ``min_steps`` steps.
+
+    ``inner`` maps the phase history ``(t, d)`` to a probability; its ``threshold`` is
+    passed through so the automaton keeps using the predictor's tau.
+    """
+
+    def __init__(self, inner: Callable[[np.ndarray], float], min_steps: int):
+        self.inner = inner
+        self.min_steps = int(min_steps)
+        own = getattr(inner, "threshold", None)
+        if isinstance(own, int | float):
+            self.threshold = float(own)
+
+    def __call__(self, history: np.ndarray) -> float:
+        if len(history) < self.min_steps:
+            return 0.0
+        return float(self.inner(history))
+
+
 class SkillLibrary(BaseModel):
     """A loaded skill library: the manifest, its domain and the directory it lives in."""
 
@@ -600,8 +630,17 @@ class SkillLibrary(BaseModel):
                 f"domain's operator uses {tuple(expected)}; the skills were trained for "
                 "another domain, retrain them",
                 source=self.directory / self._record(operator).layout)
-        return SkillAutomaton.load(self.directory / self._record(operator).automaton,
-                                   expected_layout=layout, device=device)
+        record = self._record(operator)
+        automaton = SkillAutomaton.load(self.directory / record.automaton,
+                                        expected_layout=layout, device=device)
+        if record.phase_min_steps and len(record.phase_min_steps) != len(automaton.phases):
+            raise PolicyFileError(f"operator {operator!r}: {len(record.phase_min_steps)} phase "
+                                  f"step minimums for {len(automaton.phases)} phases",
+                                  source=self.directory / LIBRARY_FILE)
+        for phase, minimum in zip(automaton.phases, record.phase_min_steps, strict=False):
+            if phase.termination is not None and minimum > 0:
+                phase.termination = MinimumDurationTermination(phase.termination, minimum)
+        return automaton
 
     def _record(self, operator: str) -> OperatorRecord:
         if operator not in self.manifest.operators:

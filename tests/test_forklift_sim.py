@@ -6,8 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
-from bop_core.errors import ControlError, PlatformError
 from bop_forklift_adapt.sim.actuators import (
     ForkParams,
     ForkState,
@@ -29,6 +27,8 @@ from bop_forklift_adapt.world import (
     TruckSpec,
     default_scene,
 )
+
+from bop_core.errors import ControlError, PlatformError
 
 PARAMS = VehicleParams()
 

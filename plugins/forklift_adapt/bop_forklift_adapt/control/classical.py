@@ -1,9 +1,9 @@
 """The classical hand-engineered load/unload controller (the paper's baseline ceiling).
 
 Everything it knows comes from the robot's sensors and the site map: the vehicle pose is
-dead-reckoned by wheel odometry (frame ``O``, equal to the world at reset), pallet poses
-are fused from the stereo detector (:class:`PalletPoseFilter`), drop-off targets come from
-the map (:meth:`~bop_forklift_adapt.world.SceneSpec.target_pose`). Every motion is a
+wheel odometry corrected by RTK-GNSS (:class:`GnssAidedOdometry`), pallet poses are fused
+from the stereo detector in that frame (:class:`PalletPoseFilter`), drop-off targets come
+from the map (:meth:`~bop_forklift_adapt.world.SceneSpec.target_pose`). Every motion is a
 control reference tracked by the prior (eqs. 8-11), so a run can be recorded at the
 control-reference level.
 
@@ -12,7 +12,9 @@ front of the entry face, forks at pocket height) -> ``align`` drive along the pa
 centre line to ``face_gap`` before the face while eqs. 8-10 align the vehicle and eq. 11
 shifts the forks onto the line; if the residual lateral/heading error exceeds
 ``insert_tolerance`` back off and retry -> ``insert`` to ``insertion`` metres ->
-``lift`` by ``lift_clearance`` -> ``retract`` straight back by ``retreat``.
+``lift`` by ``lift_clearance`` -> ``retract`` straight back by ``retreat`` along the
+vehicle's own heading (not the estimated pallet axis, so the tines slide out the way they
+went in).
 
 Unload: ``approach`` to the pre-drop pose (the carried pallet ``standoff`` in front of the
 target, lifted above the target support) -> ``place`` along the target line until the
@@ -29,6 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bop_core.errors import ControlError
+from bop_forklift_adapt.control.gnss_odometry import GnssAidedOdometry
 from bop_forklift_adapt.control.line_drive import drive_line, settle_lift
 from bop_forklift_adapt.control.pallet_filter import PalletPoseFilter
 from bop_forklift_adapt.navigation.navigator import navigate
@@ -68,13 +71,6 @@ class ClassicalRun(BaseModel):
     references: np.ndarray
 
 
-def odometry_state(observation: ForkliftObservation) -> VehicleState:
-    """The vehicle state as the robot knows it: odometry pose, measured speed and angle."""
-    x, y, theta = observation.odometry
-    return VehicleState(x=x, y=y, theta=theta, gamma=observation.articulation,
-                        speed=observation.speed)
-
-
 class ClassicalLoadUnloadController:
     """Loads and unloads pallets on a :class:`ForkliftSimulator` (module docstring)."""
 
@@ -87,10 +83,11 @@ class ClassicalLoadUnloadController:
         self._phases: list[tuple[str, int]] = []
         self._phase = ""
         self._held_offset: Planar | None = None  # pallet frame in the fork-tip frame
+        self.localization = GnssAidedOdometry()
 
     # --- plumbing ---------------------------------------------------------------------
     def _state(self) -> VehicleState:
-        return odometry_state(self.sim.observe())
+        return self.localization.state(self.sim.observe())
 
     def _forks(self) -> ForkState:
         return self.sim.observe().forks
@@ -144,6 +141,11 @@ class ClassicalLoadUnloadController:
                    self._apply, line, end, speed, lift, self.sim.config.control_period,
                    self.params.deceleration, update, self.params.max_periods)
 
+    def _back_out(self, distance: float, lift: float) -> None:
+        """Reverse ``distance`` m along the line of the current heading."""
+        tip = self._tip()
+        self._drive_line(tip[:3], -distance, self.params.retreat_speed, lift)
+
     # --- load -------------------------------------------------------------------------
     def load(self, pallet_id: str) -> ClassicalRun:
         """Pick up ``pallet_id`` (its map pose is the prior) and back away with it."""
@@ -155,12 +157,12 @@ class ClassicalLoadUnloadController:
         entry = support + spec.geometry.entry_height(tine)
         tracker = PalletPoseFilter((spec.pose.x, spec.pose.y, spec.pose.theta, support),
                                    self.sim.config.detector)
-        tracker.update(self.sim.observe().odometry, self.sim.observe().detections)
-
         def pallet_line() -> Planar:
             observation = self.sim.observe()
-            tracker.update(observation.odometry, observation.detections)
+            tracker.update(self.localization.pose(observation), observation.detections)
             return tracker.estimate[:3]
+
+        pallet_line()
 
         for attempt in range(p.retries + 1):
             self._begin("approach" if attempt == 0 else "retry")
@@ -184,8 +186,7 @@ class ClassicalLoadUnloadController:
         held = relative(line, self._tip()[:3])
         self._held_offset = (held[0], held[1] - self._forks().shift, held[2])
         self._begin("retract")
-        self._drive_line(line, p.insertion - p.retreat, p.retreat_speed,
-                         entry + p.lift_clearance)
+        self._back_out(p.retreat, entry + p.lift_clearance)
         return self._result(self.sim.load_outcome(pallet_id))
 
     # --- unload -----------------------------------------------------------------------
@@ -217,6 +218,6 @@ class ClassicalLoadUnloadController:
         self._begin("lower")
         self._settle_lift(entry)
         self._begin("retract")
-        self._drive_line(tip_on_target, -p.retreat, p.retreat_speed, entry)
+        self._back_out(p.retreat, entry)
         self._held_offset = None
         return self._result(self.sim.unload_outcome(pallet_id, target_id))

@@ -1,7 +1,7 @@
-"""Fusing pallet detections into one pose estimate in the odometry frame.
+"""Fusing pallet detections into one pose estimate in the vehicle's estimation frame.
 
-Each detection ``T_cam_P`` (camera optical frame) is mapped into the odometry frame ``O``
-through the odometry pose of the vehicle and the camera mounting
+Each detection ``T_cam_P`` (camera optical frame) is mapped into the frame the vehicle
+pose is estimated in (odometry, or GNSS-aided odometry) through that pose and the camera mounting
 (:func:`~bop_forklift_adapt.sim.detector.camera_matrix`), then fused with the earlier
 ones by inverse-variance weighting of ``(x, y, z)`` and of the heading (on the unit
 circle). A detection is associated with the tracked pallet when its position lies within
@@ -20,7 +20,7 @@ from bop_forklift_adapt.sim.planar import Planar
 
 
 class PalletPoseFilter:
-    """One pallet's pose ``(x, y, theta, z)`` in the odometry frame, from detections."""
+    """One pallet's pose ``(x, y, theta, z)`` in the estimation frame, from detections."""
 
     def __init__(self, prior: tuple[float, float, float, float], detector: DetectorParams,
                  gate: float = 0.8):
@@ -31,12 +31,13 @@ class PalletPoseFilter:
         self._weights = np.zeros(2)  # position, heading
         self._sums = np.zeros(5)  # w x, w y, w z, w cos, w sin
 
-    def update(self, odometry_pose: Planar, detections: tuple[PoseEstimate, ...] | list
+    def update(self, vehicle_pose: Planar, detections: tuple[PoseEstimate, ...] | list
                ) -> bool:
-        """Fuse the associated detection of one frame; True when one was used."""
+        """Fuse the associated detection of one frame, given the vehicle's rear-axle pose
+        in the estimation frame; True when a detection was used."""
         if not detections:
             return False
-        t_o_cam = camera_matrix(odometry_pose, self.detector)
+        t_o_cam = camera_matrix(vehicle_pose, self.detector)
         best = None
         for detection in detections:
             t_o_p = t_o_cam @ detection.pose.as_matrix()

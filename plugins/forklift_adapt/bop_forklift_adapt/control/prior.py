@@ -37,7 +37,7 @@ class ForkliftControlPrior:
 
     def __init__(self, simulator: ForkliftSimulator, line_tolerance: float = 0.03,
                  heading_tolerance: float = math.radians(2.0),
-                 tolerance: tuple[float, float] = (0.05, math.radians(3.0))):
+                 tolerance: tuple[float, float] = (0.10, math.radians(3.0))):
         self.sim = simulator
         self.line_tolerance = line_tolerance
         self.heading_tolerance = heading_tolerance
