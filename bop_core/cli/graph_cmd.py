@@ -16,7 +16,6 @@ facts (no nodes yet, or self-loops in the quotient).
 
 from __future__ import annotations
 
-import getpass
 import json
 from datetime import UTC, datetime
 from pathlib import Path
@@ -136,37 +135,21 @@ def _build(settings: GraphRunSettings, run_dir: Path, demos, annotator, log,
 
 
 def _prompt(run_dir: Path):
-    from bop_core.graph.review import ReviewAction, ReviewItem, describe_item
+    from bop_core.cli.review_prompt import ask_choice
+    from bop_core.graph.review import ReviewItem, describe_item
 
     def ask(item: ReviewItem):
         click.echo("")
         click.echo(describe_item(item, run_dir))
-        numbered = "  ".join(f"{i}) {c}" for i, c in enumerate(item.choices, 1))
-        default = item.answer if item.answer in item.choices else None
-        hint = f"Enter = {default!r}, " if default else ""
-        while True:
-            reply = click.prompt(f"{numbered}  [{hint}s = skip, q = quit]", default="",
-                                 show_default=False).strip()
-            if reply == "" and default:
-                return default
-            if reply == "s":
-                return ReviewAction.SKIP
-            if reply == "q":
-                return ReviewAction.STOP
-            if reply.isdigit() and 1 <= int(reply) <= len(item.choices):
-                return item.choices[int(reply) - 1]
-            if reply in item.choices:
-                return reply
-            click.echo(f"please answer a number 1-{len(item.choices)}, a choice, s or q")
+        return ask_choice(item, item.answer if item.answer in item.choices else None)
 
     return ask
 
 
 def _reviewer() -> str:
-    try:
-        return f"{getpass.getuser()} (interactive)"
-    except (KeyError, OSError):
-        return "interactive"
+    from bop_core.cli.review_prompt import reviewer_name
+
+    return f"{reviewer_name('interactive')} (interactive)"
 
 
 def _summary(run_dir: Path, outcome: _Outcome) -> None:

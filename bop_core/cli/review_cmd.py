@@ -23,7 +23,6 @@ fewer) judgements to review.
 
 from __future__ import annotations
 
-import getpass
 import hashlib
 import re
 from collections.abc import Sequence
@@ -32,6 +31,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from bop_core.cli.review_prompt import reviewer_name
 from bop_core.errors import InputFormatError
 
 REVIEW_IMAGE_DIR = "review_images"
@@ -167,40 +167,18 @@ def _has_real_answer(item) -> bool:
 
 def make_prompt(run_dir: Path, demos_by_id: dict):
     """The :data:`~bop_core.graph.review.ReviewPrompt` of this command (module docstring)."""
-    from bop_core.graph.review import ReviewAction, describe_item
+    from bop_core.cli.review_prompt import ask_choice
+    from bop_core.graph.review import describe_item
 
     def ask(item):
         picture = write_review_image(item, run_dir, demos_by_id)
         click.echo("")
         click.echo(describe_item(item, run_dir))
         click.echo(f"picture: {picture}")
-        numbered = "  ".join(f"{i}) {c}" for i, c in enumerate(item.choices, 1))
         default = item.answer if _has_real_answer(item) else None
-        hint = f"Enter = {default!r}, " if default else ""
-        while True:
-            reply = click.prompt(f"{numbered}  [{hint}s = skip, q = quit]", default="",
-                                 show_default=False).strip()
-            if reply == "" and default:
-                return default
-            if reply == "s":
-                return ReviewAction.SKIP
-            if reply == "q":
-                return ReviewAction.STOP
-            if reply.isdigit() and 1 <= int(reply) <= len(item.choices):
-                return item.choices[int(reply) - 1]
-            if reply in item.choices:
-                return reply
-            click.echo(f"please answer a number 1-{len(item.choices)}, a choice, s or q"
-                       + ("" if default else " (the annotator gave no usable answer)"))
+        return ask_choice(item, default, " (the annotator gave no usable answer)")
 
     return ask
-
-
-def _default_reviewer() -> str:
-    try:
-        return getpass.getuser()
-    except (KeyError, OSError):
-        return "reviewer"
 
 
 @click.command("review")
@@ -239,7 +217,7 @@ def review(run_dir: Path, reviewer: str | None, threshold: float | None) -> None
         atomic_write_text(run_dir / SETTINGS_FILE, settings.model_dump_json(indent=2) + "\n")
         click.echo(f"confidence threshold of {run_dir} set to {threshold:g}")
     demos_by_id = {demo.id: demo for demo in demos}
-    who = reviewer or _default_reviewer()
+    who = reviewer or reviewer_name()
     write_snapshot_images(demos, run_dir)
     outcome = _build(settings, run_dir, demos, annotator, log, queue)
     ask = make_prompt(run_dir, demos_by_id)

@@ -52,6 +52,7 @@ PLAN_SPEED = 0.01  # m per period of the control prior's reference trajectories
 PLAN_YAW_SPEED = 0.05  # rad per period
 WORKSPACE_LOW = np.array([-0.6, -0.6, 0.0])
 WORKSPACE_HIGH = np.array([0.6, 0.6, 0.3])
+YAW_RANGE = 0.25  # rad: housings stand at a yaw in [-YAW_RANGE, YAW_RANGE]
 ENTITY_LABELS: dict[str, str] = {"slider_a": "red_slider", "slider_b": "green_slider",
                                  "slider_c": "blue_slider"}
 #: observation channel of the end-effector pose: x, y, z (m), qx, qy, qz, qw
@@ -149,7 +150,7 @@ class PanelScene:
 def sample_scene(rng: np.random.Generator, on: str | None = None,
                  min_separation: float = 0.22) -> PanelScene:
     """A random panel: housings on the table at least ``min_separation`` m apart, yaw in
-    [-0.5, 0.5] rad, slider ``on`` (or none) switched on, the end effector hovering."""
+    [-YAW_RANGE, YAW_RANGE], slider ``on`` (or none) switched on, the end effector hovering."""
     if on is not None and on not in ENTITY_LABELS:
         raise PlatformError(f"unknown slider {on!r}; sliders are {sorted(ENTITY_LABELS)}")
     positions: list[np.ndarray] = []
@@ -160,7 +161,7 @@ def sample_scene(rng: np.random.Generator, on: str | None = None,
     sliders = {}
     for name, position in zip(ENTITY_LABELS, positions, strict=True):
         knob = TRAVEL / 2 if name == on else -TRAVEL / 2
-        sliders[name] = SliderState(position, float(rng.uniform(-0.5, 0.5)), knob)
+        sliders[name] = SliderState(position, float(rng.uniform(-YAW_RANGE, YAW_RANGE)), knob)
     ee = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), HOVER_HEIGHT])
     return PanelScene(sliders=sliders, ee_position=ee)
 
