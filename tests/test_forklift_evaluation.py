@@ -1,0 +1,42 @@
+"""Reset distribution, classical baseline evaluation, Fig. 7 plot."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from bop_forklift_adapt.evaluation import (
+    ResetDistribution,
+    classical_load,
+    evaluate_skill,
+    plot_reset_poses,
+)
+from bop_forklift_adapt.world import default_scene
+from PIL import Image
+
+
+def test_reset_offsets_are_truncated_gaussian_and_seeded():
+    dist = ResetDistribution()
+    offsets = dist.sample_offsets(4000, seed=1)
+    assert np.all(np.abs(offsets[:, 0]) <= dist.half_extent_x)
+    assert np.all(np.abs(offsets[:, 2]) <= dist.max_heading)
+    # truncation at 2 sigma shrinks the std to about 0.88 sigma
+    assert 0.8 * dist.sigma_xy < offsets[:, 1].std() < 0.95 * dist.sigma_xy
+    assert abs(offsets[:, 2].std() - 0.82 * math.radians(15)) < math.radians(1.5)
+    np.testing.assert_array_equal(offsets[:5], dist.sample_offsets(5, seed=1))
+
+
+def test_classical_baseline_succeeds_and_a_broken_skill_fails(tmp_path):
+    summary = evaluate_skill(classical_load, 2, seed=3)
+    assert all(t.reached for t in summary.trials)
+    assert summary.strong_rate == 1.0 and summary.soft_rate == 1.0
+
+    def do_nothing(sim, pallet_id):
+        return sim.load_outcome(pallet_id)
+
+    broken = evaluate_skill(do_nothing, 2, seed=3)
+    assert broken.strong_rate == 0.0
+    path = plot_reset_poses(summary, tmp_path / "fig7.png", default_scene())
+    image = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    blue = ((image[..., 2] > 150) & (image[..., 0] < 80)).sum()
+    assert blue > 20 and list(tmp_path.iterdir()) == [path]
