@@ -92,7 +92,7 @@ def main() -> int:
             t0 = time.perf_counter()
             done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
             best = min(best, time.perf_counter() - t0)
-        steps = [ln for ln in done.stdout.splitlines() if ln.strip().startswith("(")]
+        steps = [ln for ln in done.stdout.splitlines() if re.match(r"\s*\d+\. \(", ln)]
         print(f"\nplan forklift_long_horizon: {len(steps)} operators, {best:.3f} s best of 3 "
               f"(process start included), exit {done.returncode}")
     return 1 if failures else 0
