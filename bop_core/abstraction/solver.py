@@ -135,6 +135,12 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
     return out
 
 
+def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int) -> float:
+    """Rough size of the ground successor constraints: edges x groundings x ground atoms."""
+    n = max(config.objects, 1)
+    return edges * n ** config.action_arity * config.predicates * n ** pred_arity
+
+
 def _reachable_from_root(graph: TransitionGraph) -> set[int]:
     out: dict[int, list[int]] = {}
     for e in graph.edges:
@@ -238,14 +244,17 @@ class ASPAbstractionSolver:
     """Learn a lifted STRIPS domain from labelled graphs with clingo (an AbstractionSolver).
 
     ``call_time_s``: time for one configuration to find a first model (or be refuted);
-    ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads.
+    ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads;
+    ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
+    atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took about 3 GiB here).
     """
 
     name = "asp"
 
     def __init__(self, call_time_s: float = 5.0, optimize_time_s: float = 4.0,
                  threads: int = 2, max_objects: int = 14, max_predicates: int = 7,
-                 max_action_arity: int = 3, domain_name: str = "learned"):
+                 max_action_arity: int = 3, domain_name: str = "learned",
+                 max_ground_size: float = 6e5):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -253,6 +262,7 @@ class ASPAbstractionSolver:
         self.max_predicates = max_predicates
         self.max_action_arity = max_action_arity
         self.domain_name = domain_name
+        self.max_ground_size = max_ground_size
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -376,7 +386,7 @@ class ASPAbstractionSolver:
 
     # ------------------------------------------------------------------ outer loop
     def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds,
-                 skipped: list[str]) -> Iterator[SearchConfig]:
+                 skipped: list[str], edges: int | None = None) -> Iterator[SearchConfig]:
         """Growing tiers of upper bounds; inside a tier the solver minimises the model.
 
         A tier allows ``n`` objects, ``n + 1`` predicates and actions of arity ``k``: first
@@ -407,6 +417,12 @@ class ASPAbstractionSolver:
                                f"{config.predicates * n ** arity} ground atoms cannot tell "
                                f"{len(graph.nodes)} nodes apart")
                 continue
+            size = grounding_estimate(edges or len(graph.edges), config, arity)
+            if size > self.max_ground_size:
+                skipped.append(f"{config}: ruled out without solving: about {size:.1e} ground "
+                               f"transition constraints exceed max_ground_size "
+                               f"({self.max_ground_size:.0e})")
+                continue
             too_wide = {lab: d for lab, d in degree.items() if max(n, 1) ** config.action_arity < d}
             if too_wide:
                 skipped.append(f"{config}: ruled out without solving: labels {too_wide} have "
@@ -420,7 +436,8 @@ class ASPAbstractionSolver:
         mode = "complete" if complete else "partial"
         label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
         skipped: list[str] = []
-        configs = list(self._configs(learning[0], bounds, skipped))
+        configs = list(self._configs(learning[0], bounds, skipped,
+                                     edges=sum(len(g.edges) for g in learning)))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         refuted: set[SearchConfig] = set()
         call_time = self.call_time_s
@@ -512,6 +529,10 @@ class ASPAbstractionSolver:
                 continue
             if deadline is not None and time.perf_counter() > deadline:
                 return None
+            pred_arity = max((p.arity for p in domain.predicates), default=0)
+            if grounding_estimate(len(sub.edges), SearchConfig(n, len(domain.predicates), max_k),
+                                  pred_arity) > self.max_ground_size:
+                return None  # larger object counts only grow the program
             programs = bound_facts(labels, len(domain.predicates), 2, max_k)
             programs += graph_facts(GraphFacts(sub, 1, complete, (n, n)), label_ids)
             programs += fixed_model_facts(domain, labels)
