@@ -246,7 +246,8 @@ class ASPAbstractionSolver:
     ``call_time_s``: time for one configuration to find a first model (or be refuted);
     ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads;
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
-    atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took about 3 GiB here).
+    atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
+    about 3 GiB here).
     """
 
     name = "asp"
@@ -563,7 +564,9 @@ class ASPAbstractionSolver:
                 return None
             decoded = decode_model(root, labels, domain.name)
             s0 = decoded.node_states.get(1, {}).get(0, frozenset())
-            verdict = verify_abstraction(graph, domain, objects, {0: s0})
+            # a wrong root valuation may reach a huge state space: stop past the graph's size
+            verdict = verify_abstraction(graph, domain, objects, {0: s0},
+                                         max_states=len(graph.nodes) + 1)
             if verdict.ok:
                 return dict(verdict.valuations), objects
             # exclude this root valuation and re-solve on the same grounding
@@ -581,9 +584,12 @@ class ASPAbstractionSolver:
         say("no model found; diagnosing which edges conflict")
         label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
         graph = learning[0]
-        n = bounds.num_objects or min(self.max_objects, max(2, len(graph.nodes)))
         p = bounds.max_predicates or self.max_predicates
         k = self.max_action_arity if bounds.max_action_arity is None else bounds.max_action_arity
+        n = bounds.num_objects or min(self.max_objects, max(2, len(graph.nodes)))
+        while n > 2 and grounding_estimate(len(graph.edges), SearchConfig(n, p, k),
+                                           bounds.max_predicate_arity) > self.max_ground_size:
+            n -= 1  # keep the diagnosis within the same memory bound as the search
         programs = bound_facts(labels, p, bounds.max_predicate_arity, k)
         programs += graph_facts(GraphFacts(graph, 1, None, (1, n)), label_ids)
         out = _run_clingo(programs, [encoding_path("strips.lp"), encoding_path("soft_edges.lp")],
