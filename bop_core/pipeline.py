@@ -86,9 +86,11 @@ def run_symbolic_pipeline(demos: Sequence[Demonstration], vocabulary: SkillVocab
                           progress: Progress | None = None) -> SymbolicRun:
     """Run the symbolic lane on ``demos`` and write every artifact into ``run_dir``.
 
-    ``tasks``: ``(name, graph, start_node, goal_node)`` planning tasks to solve with the
-    learned domain; ``graph`` is the learning graph (None) or a larger graph of the same
-    domain, whose valuations are found with the learned model fixed.
+    ``tasks``: ``(name, graph, start, goal)`` planning tasks to solve with the learned
+    domain; ``graph`` is None for the learned graph itself or a larger graph of the same
+    domain (its valuations are found with the learned model fixed); ``start`` and ``goal``
+    are node ids, or callables that pick a node of the learned graph (the user choosing
+    snapshots), e.g. by the ground truth stored with a node.
     """
     from bop_core.abstraction.report import abstraction_report
     from bop_core.abstraction.solver import ASPAbstractionSolver
@@ -156,6 +158,10 @@ def run_symbolic_pipeline(demos: Sequence[Demonstration], vocabulary: SkillVocab
                 say(f"{name}: the learned domain does not explain the task's state space")
                 continue
             task_states, task_objects = found
+        if callable(start):
+            start = start(asp_graph)
+        if callable(goal):
+            goal = goal(asp_graph)
         problem = problem_from_nodes(result.domain, task_objects, task_states, start, goal,
                                      name=name)
         plan = planner.plan(result.domain, problem)

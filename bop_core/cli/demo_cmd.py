@@ -63,7 +63,18 @@ def demo(scenario, out_dir, demos_per_skill, quick, node_error, edge_error, anno
         edge.label = skill[edge.label]
     big_graph.labels = [skill[lab] for lab in big_graph.labels]
     goal = _goal_node(big_truth, {str(a) for a in long_task.goal} | {"(forklift_at zone2)"})
-    tasks = [("long_horizon_two_pallets_two_zones", big_graph, 0, goal)]
+    def snapshot_with(*atoms: str):
+        """Pick the graph node whose snapshot shows ``atoms`` (the user's choice)."""
+        def pick(graph) -> int:
+            return next(n for n, node in sorted(graph.nodes.items())
+                        if set(atoms) <= set(node.metadata.get("ground_truth_state", ())))
+        return pick
+
+    # swap the two pallets (forklift starts at o3 with pallet o1, o2 at o4)
+    swap = ("swap_pallets",  None,
+            snapshot_with("(at o1 o3)", "(at o2 o4)", "(forklift_at o3)", "(free_forklift)"),
+            snapshot_with("(at o1 o4)", "(at o2 o3)", "(forklift_at o3)", "(free_forklift)"))
+    tasks = [swap, ("long_horizon_two_pallets_two_zones", big_graph, 0, goal)]
 
     def say(message: str) -> None:
         click.echo(f"  {message}", err=True)
