@@ -7,6 +7,7 @@ import json
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_models import PAPER_RAW_FORKLIFT as RAW_FORKLIFT
 
 from bop_core.errors import InputFormatError, PDDLError
 from bop_core.planning.domains import available, load_domain, load_task, packaged_path
@@ -25,29 +26,6 @@ from bop_core.planning.pddl_io import (
     write_domain,
     write_node_states,
     write_problem,
-)
-
-# The paper's raw ASP output for the full forklift graph (appendix "Gross ASP Outputs").
-RAW_FORKLIFT = Domain(
-    name="learned",
-    predicates=(Predicate(name="p1", arity=0), Predicate(name="p2", arity=1),
-                Predicate(name="p3", arity=1), Predicate(name="p4", arity=1),
-                Predicate(name="p5", arity=2)),
-    actions=(
-        Action(name="MOVE", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p2", ("?x1",)), Atom("p3", ("?x2",))),
-               add_effects=(Atom("p3", ("?x1",)), Atom("p2", ("?x2",))),
-               del_effects=(Atom("p2", ("?x1",)), Atom("p3", ("?x2",))),
-               inequalities=(("?x1", "?x2"),)),
-        Action(name="UNLOAD", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p3", ("?x2",)), Atom("p4", ("?x1",))),
-               add_effects=(Atom("p1"), Atom("p5", ("?x1", "?x2"))),
-               del_effects=(Atom("p4", ("?x1",)),)),
-        Action(name="LOAD", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p1"), Atom("p3", ("?x2",)), Atom("p5", ("?x1", "?x2"))),
-               add_effects=(Atom("p4", ("?x1",)),),
-               del_effects=(Atom("p1"), Atom("p5", ("?x1", "?x2")))),
-    ),
 )
 
 SMALL_DOMAIN = """\

@@ -14,7 +14,7 @@ from bop_core.errors import VerificationError
 from bop_core.graph.io import read_graph
 from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
 from bop_core.planning.domains import load_domain, load_task
-from bop_core.planning.model import Action, Atom, Domain, Predicate, State
+from bop_core.planning.model import Atom, State
 from bop_core.planning.state_space import forklift_state_graph, state_space
 
 OBJECTS = ["o1", "o2", "o3", "o4"]
@@ -22,29 +22,8 @@ GRAPHS = Path(__file__).resolve().parents[2] / "shared" / "graphs"
 if not GRAPHS.is_dir():
     GRAPHS = Path("/work/shared/graphs")
 
-# The paper's raw ASP output for the full forklift graph (appendix "Gross ASP Outputs"):
-# p1 = free_forklift, p2 = free_location, p3 = forklift_at, p4 = loaded_pallet, p5 = at.
-RAW = Domain(
-    name="learned",
-    predicates=(Predicate(name="p1", arity=0), Predicate(name="p2", arity=1),
-                Predicate(name="p3", arity=1), Predicate(name="p4", arity=1),
-                Predicate(name="p5", arity=2)),
-    actions=(
-        Action(name="MOVE", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p2", ("?x1",)), Atom("p3", ("?x2",))),
-               add_effects=(Atom("p3", ("?x1",)), Atom("p2", ("?x2",))),
-               del_effects=(Atom("p2", ("?x1",)), Atom("p3", ("?x2",))),
-               inequalities=(("?x1", "?x2"),)),
-        Action(name="UNLOAD", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p3", ("?x2",)), Atom("p4", ("?x1",))),
-               add_effects=(Atom("p1"), Atom("p5", ("?x1", "?x2"))),
-               del_effects=(Atom("p4", ("?x1",)),)),
-        Action(name="LOAD", parameters=("?x1", "?x2"),
-               preconditions=(Atom("p1"), Atom("p3", ("?x2",)), Atom("p5", ("?x1", "?x2"))),
-               add_effects=(Atom("p4", ("?x1",)),),
-               del_effects=(Atom("p1"), Atom("p5", ("?x1", "?x2")))),
-    ),
-)
+from paper_models import PAPER_RAW_FORKLIFT as RAW  # noqa: E402
+
 RENAME = {"free_forklift": "p1", "free_location": "p2", "forklift_at": "p3",
           "loaded_pallet": "p4", "at": "p5"}
 
