@@ -51,10 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bop_core.data.demonstration import Demonstration, Snapshot
 from bop_core.errors import (
     BopError,
-    ControlError,
     PerceptionError,
-    PlanningError,
-    PlatformError,
     PolicyError,
 )
 from bop_core.geometry import Pose, PoseEstimate
@@ -89,6 +86,23 @@ class StateEvaluator(Protocol):
 def bind_atoms(atoms: Iterable[Atom], binding: Mapping[str, str]) -> frozenset[Atom]:
     """Lifted atoms of an operator grounded by ``binding`` (parameter -> object)."""
     return frozenset(Atom(a.predicate, tuple(binding.get(x, x) for x in a.args)) for a in atoms)
+
+
+def effects_hold(added: frozenset[Atom], deleted: frozenset[Atom], objects: frozenset[str],
+                 observed: frozenset[Atom]) -> bool:
+    """Whether an operator's own effects show in the observed state.
+
+    Only effects on the operator's objects are checked (atoms with arguments, all of them
+    bound objects), so a change elsewhere in the scene (someone moved another object) is
+    not blamed on the skill; an operator with no such effects is checked on all of them.
+    """
+    def own(atoms: frozenset[Atom]) -> frozenset[Atom]:
+        return frozenset(a for a in atoms if a.args and set(a.args) <= objects)
+
+    add, delete = own(added), own(deleted - added)
+    if not add and not delete:
+        add, delete = added, deleted - added
+    return add <= observed and not delete & observed
 
 
 def rename_atoms(atoms: Iterable[Atom], mapping: Mapping[str, str]) -> frozenset[Atom]:
@@ -224,7 +238,7 @@ class ExecutionLog:
         if self._handle is None:
             return
         record = {"kind": kind, **{k: _jsonable(v) for k, v in fields.items()}}
-        self._handle.write(json.dumps(record, allow_nan=True) + "\n")
+        self._handle.write(json.dumps(record, allow_nan=False) + "\n")
 
     def close(self) -> str | None:
         if self._handle is None or self.path is None:
@@ -236,10 +250,13 @@ class ExecutionLog:
 
 
 def _jsonable(value: Any) -> Any:
+    """JSON data for the log; non-finite numbers become ``null`` (strict JSON)."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return [_jsonable(v) for v in value.tolist()] if value.ndim else _jsonable(value.item())
     if isinstance(value, np.generic):
-        return value.item()
+        return _jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
     if isinstance(value, BaseModel):
         return value.model_dump(mode="json")
     if isinstance(value, frozenset | set):
@@ -430,17 +447,20 @@ class Executor:
         outcome = ExecutionOutcome(success=False)
         try:
             queue = self._plan(state, goal, objects, name, log, outcome)
-        except PlanningError as exc:
+        except BopError as exc:  # the planner's own errors and a state it cannot express
             return self._fail(outcome, "planning", str(exc), state)
-        #: bound (add, delete) effects of the operator that ran last, until checked
-        pending_effects: tuple[frozenset[Atom], frozenset[Atom]] | None = None
+        #: bound (add, delete) effects and objects of the operator that ran last, until checked
+        pending_effects: tuple[frozenset[Atom], frozenset[Atom], frozenset[str]] | None = None
         blame_skill = False
         index = 0
         while True:
-            observed = self._evaluate()
+            try:
+                observed = self._evaluate()
+            except BopError as exc:
+                return self._fail(outcome, "perception", f"the state evaluator failed: {exc}",
+                                  state)
             if observed is not None and pending_effects is not None:
-                added, deleted = pending_effects
-                confirmed = added <= observed and not (deleted - added) & observed
+                confirmed = effects_hold(*pending_effects, observed)
                 outcome.operators[-1].effects_confirmed = confirmed
                 blame_skill = not confirmed
                 pending_effects = None
@@ -456,7 +476,7 @@ class Executor:
                 state = observed
                 try:
                     queue = self._plan(state, goal, objects, name, log, outcome)
-                except PlanningError as exc:
+                except BopError as exc:  # the planner's own errors and a state it cannot express
                     return self._fail(outcome, "planning", str(exc), state)
                 continue
             if observed is not None:
@@ -486,7 +506,8 @@ class Executor:
             outcome.steps += record.steps
             index += 1
             pending_effects = (bind_atoms(action.add_effects, binding),
-                               bind_atoms(action.del_effects, binding))
+                               bind_atoms(action.del_effects, binding),
+                               frozenset(binding.values()))
             state = successor
 
     def _fail(self, outcome: ExecutionOutcome, module: FailedModule, reason: str,
@@ -562,17 +583,17 @@ class Executor:
 
         try:
             grounding, _ = self._ground(layout, binding, state)
-        except PerceptionError as exc:
-            raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         except GroundingError as exc:
             raise _OperatorFailure("grounding", str(exc), result("aborted", str(exc))) from exc
+        except BopError as exc:
+            raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         log.write("grounding", operator=str(step), rho=grounding.mapping, score=grounding.score,
                   ambiguous=grounding.ambiguous)
         policy.reset()
         history: deque[np.ndarray] = deque(maxlen=self.config.history_length)
         try:
             obs, raw = self._observation(layout, binding, grounding)
-        except (PerceptionError, OracleError) as exc:
+        except BopError as exc:  # sensors, malformed poses, an observation the oracle refuses
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
         limit_s = self.config.operator_time_limit_s
@@ -588,22 +609,22 @@ class Executor:
                 reduced = np.asarray(policy.select_action(obs), dtype=float)
                 full = expand_action(layout, reduced)
                 sent, clamped = self._clamp(full)
-            except (PolicyError, OracleError) as exc:
+            except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:
                 self.platform.apply(sent)
-            except (ControlError, PlatformError) as exc:
+            except BopError as exc:
                 raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
             steps += 1
             try:
                 next_obs, raw = self._observation(layout, binding, grounding)
-            except (PerceptionError, OracleError) as exc:
+            except BopError as exc:
                 raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) \
                     from exc
             history.append(next_obs)
             try:
                 probability = float(policy.termination(np.stack(history)))
-            except PolicyError as exc:
+            except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             info = getattr(policy, "last_info", None)
             event = info.event if info is not None else None

@@ -45,7 +45,8 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -66,13 +67,15 @@ from bop_core.oracle import (
     reduce_action,
 )
 from bop_core.planning.model import Action, Domain
-from bop_core.segmentation import SegmentationConfig, segment_skill
+from bop_core.segmentation import SegmentationConfig, SkillSegmentation, segment_skill
 
 LIBRARY_FORMAT = "bop.skill_library"
 LIBRARY_FORMAT_VERSION = 1
 LIBRARY_FILE = "skills.json"
 MARKER_FILE = "complete.json"
 Progress = Callable[[str], None]
+#: ``project(demonstration, source_entity, target_entity) -> Demonstration`` (Platform.project)
+Projection = Callable[[Demonstration, str, str], Demonstration]
 
 
 class TrainingError(BopError):
@@ -86,35 +89,39 @@ class TrainingConfig(BaseModel):
     filled in per operator). ``n_phases`` fixes ``J_i`` per operator name (otherwise the
     segmentation decides). Each phase may run ``phase_step_margin`` times its longest
     demonstrated duration plus ``phase_step_extra`` steps before it times out.
-    ``offset_axes`` / ``rotation_encoding`` shape the oracle observation.
+    ``offset_axes`` / ``rotation_encoding`` shape the oracle observation. ``threads`` sets
+    torch's intra-op threads while training (``None`` keeps torch's setting; 1 is fastest
+    on a small shared CPU).
     """
 
     model_config = ConfigDict(extra="forbid")
 
     seed: int = 0
-    segmentation: SegmentationConfig = SegmentationConfig(min_size=3)
+    segmentation: SegmentationConfig = SegmentationConfig()
     n_phases: dict[str, int] = {}
     diffusion: dict[str, Any] = {}
-    termination: dict[str, Any] = {"delta": 4}
+    termination: dict[str, Any] = {}
     rotation_encoding: RotationEncoding = "6d"
     offset_axes: tuple[str, ...] = ("x", "y", "z")
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
     phase_min_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    phase_overlap: int = Field(0, ge=0)
     ee_channel: str = "ee_pose"
     pose_prefix: str = "pose."
     device: str = "cpu"
+    threads: int | None = Field(None, ge=1)
 
     @classmethod
     def small(cls, seed: int = 0, **overrides: Any) -> TrainingConfig:
         """Tiny networks and short training, for tests and CI on a shared CPU (not the
         paper's configuration)."""
         base: dict[str, Any] = dict(
-            seed=seed,
+            seed=seed, threads=1,
             diffusion=dict(hidden_dim=64, n_blocks=2, step_embedding_dim=32,
-                           training_steps=600, batch_size=128, learning_rate=2e-3),
+                           training_steps=1200, batch_size=128, learning_rate=2e-3),
             termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=4,
-                             training_steps=250, batch_size=128, learning_rate=2e-3))
+                             training_steps=600, batch_size=128, learning_rate=2e-3))
         base.update(overrides)
         return cls(**base)
 
@@ -370,15 +377,17 @@ class PhaseData(BaseModel):
 
 
 def _phase_data(observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
-                breakpoints: Sequence[Sequence[int]], phase: int, delta: int) -> PhaseData:
+                breakpoints: Sequence[Sequence[int]], phase: int, delta: int,
+                overlap: int = 0) -> PhaseData:
     from bop_core.skills.termination import phase_termination_sequence
 
     obs_parts, act_parts, term, lengths = [], [], [], []
     for obs, act, bps in zip(observations, actions, breakpoints, strict=True):
         bounds = [0, *bps, len(obs)]
         start, end = bounds[phase], bounds[phase + 1]
-        obs_parts.append(obs[start:end])
-        act_parts.append(act[start:end])
+        first = max(0, start - overlap)
+        obs_parts.append(obs[first:end])
+        act_parts.append(act[first:end])
         lengths.append(end - start)
         term.append(phase_termination_sequence(obs, list(bps), phase, delta))
     return PhaseData(observations=obs_parts, actions=act_parts, termination=term,
@@ -420,19 +429,70 @@ def _operator_demos(bindings: Sequence[DemonstrationBinding],
     return demos
 
 
-def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
-                   demonstrations: Mapping[str, Demonstration], out_dir: Path,
-                   config: TrainingConfig, *, progress: bool = True,
-                   say: Progress | None = None) -> OperatorRecord:
-    """Train (or resume) the automaton of one operator under ``out_dir / action.name``."""
-    from bop_core.skills.automaton import (
-        AUTOMATON_FORMAT,
-        MANIFEST_FILE,
-        AutomatonManifest,
-        PhaseManifest,
-    )
-    from bop_core.skills.serialization import write_json
+def augment_operator(bindings: Sequence[DemonstrationBinding],
+                     demonstrations: Mapping[str, Demonstration], entities: Sequence[str],
+                     project: Projection, say: Progress | None = None
+                     ) -> tuple[list[Demonstration], list[DemonstrationBinding]]:
+    """Projected demonstrations of one operator (paper 4.2: data augmentation).
 
+    Each demonstration is projected (``project``, the platform's motion planner) from the
+    entity bound to each of ``entities`` (the operator's parameters) onto every other
+    entity that fills that parameter in some demonstration of the operator; the projected
+    demonstration gets the binding with that entity substituted. A projection the platform
+    refuses (:class:`~bop_core.errors.BopError`) is skipped and reported through ``say``.
+    """
+    tell = say or (lambda _m: None)
+    roles = {p: sorted({b.binding[p] for b in bindings}) for p in entities if p.startswith("?")}
+    demos: list[Demonstration] = []
+    out: list[DemonstrationBinding] = []
+    for binding in bindings:
+        demo = demonstrations[binding.demonstration]
+        for parameter, candidates in roles.items():
+            source = binding.binding[parameter]
+            for target in candidates:
+                if target == source or target in binding.binding.values():
+                    continue
+                try:
+                    projected = project(demo, source, target)
+                    validate_demonstration(projected, source=projected.id)
+                except BopError as exc:
+                    tell(f"{binding.operator}: projecting {demo.id} onto {target} failed ({exc});"
+                         " skipped")
+                    continue
+                demos.append(projected)
+                out.append(binding.model_copy(update={
+                    "demonstration": projected.id,
+                    "binding": {**binding.binding, parameter: target}}))
+    return demos, out
+
+
+class PreparedOperator(BaseModel):
+    """Everything one operator's training needs, computed (and checked) before any training:
+    its layout, the demonstrations (recorded and projected) as oracle observations and
+    pruned actions, their segmentation, and the fingerprint of all of it."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+    action: Action
+    layout: ObservationLayout
+    demonstrations: list[str]
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    segmentation: SkillSegmentation
+    fingerprint: str
+
+
+def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
+                     demonstrations: Mapping[str, Demonstration], config: TrainingConfig, *,
+                     say: Progress | None = None, augment: Projection | None = None
+                     ) -> PreparedOperator:
+    """The layout, observations, actions and segmentation of one operator.
+
+    With ``augment`` the operator's demonstrations are extended by their projections onto
+    the other entities (:func:`augment_operator`); the layout (and its action pruning)
+    comes from the recorded demonstrations alone. Raises
+    :class:`~bop_core.errors.DemonstrationError` / :class:`TrainingError` naming the
+    demonstration and field for input that cannot be trained on.
+    """
     tell = say or (lambda _m: None)
     if not bindings:
         raise TrainingError(f"operator {action.name!r} has no demonstrations in the graph; "
@@ -442,11 +502,40 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     layout = build_layout(action, action_demonstrations=[d.actions for d in demos],
                           action_names=list(names), rotation_encoding=config.rotation_encoding,
                           offset_axes=config.offset_axes)
+    bindings = list(bindings)
+    if augment is not None:
+        extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,
+                                                 augment, tell)
+        tell(f"{action.name}: {len(extra)} projected demonstrations added to {len(demos)}")
+        demos, bindings = demos + extra, bindings + extra_bindings
     observations = [demonstration_observations(d, layout, b.binding, config)
                     for d, b in zip(demos, bindings, strict=True)]
     actions = [reduce_action(layout, d.actions) for d in demos]
     segmentation = segment_skill(demos, config.segmentation,
                                  n_phases=config.n_phases.get(action.name))
+    breakpoints = [list(s.breakpoints) for s in segmentation.segmentations]
+    settings = config.model_dump(mode="json", exclude={"n_phases", "threads"})
+    fingerprint = _digest(settings, layout.fingerprint, [d.id for d in demos], *observations,
+                          *actions, breakpoints)
+    return PreparedOperator(action=action, layout=layout, demonstrations=[d.id for d in demos],
+                            observations=observations, actions=actions,
+                            segmentation=segmentation, fingerprint=fingerprint)
+
+
+def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingConfig, *,
+                   progress: bool = True, say: Progress | None = None) -> OperatorRecord:
+    """Train (or resume) the automaton of one prepared operator under
+    ``out_dir / <operator>``; parts whose marker has the same fingerprint are skipped."""
+    from bop_core.skills.automaton import (
+        AUTOMATON_FORMAT,
+        MANIFEST_FILE,
+        AutomatonManifest,
+        PhaseManifest,
+    )
+    from bop_core.skills.serialization import write_json
+
+    tell = say or (lambda _m: None)
+    action, layout, segmentation = prepared.action, prepared.layout, prepared.segmentation
     breakpoints = [list(s.breakpoints) for s in segmentation.segmentations]
     op_dir = out_dir / action.name
     automaton_dir = op_dir / "automaton"
@@ -454,29 +543,28 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     layout.save(op_dir / "layout.json")
     _write_json_atomic(op_dir / "segmentation.json", segmentation)
     delta = config.termination_config(layout).delta
-    settings = config.model_dump(mode="json", exclude={"n_phases"})
-    operator_print = _digest(settings, layout.fingerprint, [d.id for d in demos],
-                             *observations, *actions, breakpoints)
     manifest_path = automaton_dir / MANIFEST_FILE
     record = OperatorRecord(
         name=action.name, parameters=tuple(action.parameters), entities=layout.entities,
         layout=f"{action.name}/layout.json", automaton=f"{action.name}/automaton",
-        phases=segmentation.n_phases, demonstrations=[d.id for d in demos],
-        fingerprint=operator_print)
+        phases=segmentation.n_phases, demonstrations=prepared.demonstrations,
+        fingerprint=prepared.fingerprint)
     done = _read_json(op_dir / MARKER_FILE)
-    if manifest_path.is_file() and done.get("fingerprint") == operator_print:
-        tell(f"{action.name}: already trained, skipped")
+    if manifest_path.is_file() and done.get("fingerprint") == prepared.fingerprint:
         try:
-            return OperatorRecord.model_validate(done.get("record"))
+            record = OperatorRecord.model_validate(done.get("record"))
+            tell(f"{action.name}: already trained, skipped")
+            return record
         except ValidationError:
-            pass  # an older marker: retrain the phases that need it (their markers hold)
+            pass  # an unreadable marker: check the phases (their own markers still hold)
     manifest_path.unlink(missing_ok=True)
     entries = []
     min_steps = []
     for j in range(segmentation.n_phases):
-        data = _phase_data(observations, actions, breakpoints, j, delta)
+        data = _phase_data(prepared.observations, prepared.actions, breakpoints, j, delta,
+                           config.phase_overlap)
         phase_dir = automaton_dir / f"phase_{j:02d}"
-        fingerprint = _digest(operator_print, j)
+        fingerprint = _digest(prepared.fingerprint, j)
         marker = _read_marker(phase_dir / MARKER_FILE)
         if marker is not None and marker.fingerprint == fingerprint:
             tell(f"{action.name} phase {j}: already trained, skipped")
@@ -496,9 +584,24 @@ def train_operator(action: Action, bindings: Sequence[DemonstrationBinding],
             shutil.rmtree(stale)
     write_json(manifest_path, AutomatonManifest(format=AUTOMATON_FORMAT, phases=entries))
     record = record.model_copy(update={"phase_min_steps": min_steps})
-    _write_json_atomic(op_dir / MARKER_FILE, {"fingerprint": operator_print,
+    _write_json_atomic(op_dir / MARKER_FILE, {"fingerprint": prepared.fingerprint,
                                               "record": record.model_dump(mode="json")})
     return record
+
+
+@contextmanager
+def _torch_threads(threads: int | None) -> Iterator[None]:
+    if threads is None:
+        yield
+        return
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _read_json(path: Path) -> dict:
@@ -512,11 +615,13 @@ def _read_json(path: Path) -> dict:
 def train_skills(demonstrations: Sequence[Demonstration], abstraction: Abstraction,
                  graph: TransitionGraph, out_dir: str | Path,
                  config: TrainingConfig | None = None, *, progress: bool = True,
-                 say: Progress | None = None) -> SkillLibraryManifest:
+                 say: Progress | None = None, augment: Projection | None = None
+                 ) -> SkillLibraryManifest:
     """Train every operator of ``abstraction.domain`` and write the skill library.
 
     ``graph`` is the graph the abstraction was learned from (its edges name their
-    supporting demonstrations). Re-running with the same inputs skips finished parts; an
+    supporting demonstrations). ``augment`` (a platform's ``project``) adds projected
+    demonstrations per operator. Re-running with the same inputs skips finished parts; an
     interrupted run (Ctrl-C) leaves the finished parts and resumes from them. Raises
     :class:`TrainingError` / :class:`~bop_core.errors.DemonstrationError` naming the
     demonstration, operator or field when inputs do not fit, before any training.
@@ -542,24 +647,28 @@ def train_skills(demonstrations: Sequence[Demonstration], abstraction: Abstracti
         raise TrainingError(f"operators {missing} have no demonstration in graph "
                             f"{graph.name!r}; demonstrate them or relearn the domain")
     labels = _entity_labels(demonstrations)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    prepared = [prepare_operator(action, bindings[action.name], by_id, config, say=tell,
+                                 augment=augment) for action in abstraction.domain.actions]
     from bop_core.graph.io import atomic_write_text
 
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    # the library is only loadable again once every operator is trained
+    (out / LIBRARY_FILE).unlink(missing_ok=True)
     atomic_write_text(out / "domain.pddl", write_domain(abstraction.domain))
     records: dict[str, OperatorRecord] = {}
-    operators = list(abstraction.domain.actions)
-    iterator: Any = operators
+    iterator: Any = prepared
     if progress:
         try:
             from tqdm.auto import tqdm
 
-            iterator = tqdm(operators, desc="operators", unit="operator")
+            iterator = tqdm(prepared, desc="operators", unit="operator")
         except ImportError:
-            iterator = operators
-    for action in iterator:
-        records[action.name] = train_operator(action, bindings[action.name], by_id, out, config,
-                                              progress=progress, say=tell)
+            iterator = prepared
+    with _torch_threads(config.threads):
+        for item in iterator:
+            records[item.action.name] = train_operator(item, out, config, progress=progress,
+                                                       say=tell)
     manifest = SkillLibraryManifest(object_entities=rho, entity_labels=labels, operators=records,
                                     config=config,
                                     seconds=round(time.perf_counter() - started, 3))

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "abstract": ("bop_core.cli.abstract_cmd:abstract", "Learn a PDDL domain from a graph."),
     "plan": ("bop_core.cli.plan_cmd:plan", "Plan with a domain and problem, or between nodes."),
     "demo": ("bop_core.cli.demo_cmd:demo", "Run the whole method on a built-in scenario."),
+    "train": ("bop_core.cli.train_cmd:train", "Train every operator's skill automaton."),
     "review": ("bop_core.cli.review_cmd:review", "Review flagged judgements of a graph run."),
     "annotate": ("bop_core.cli.annotate_cmd:annotate", "Label demos; --evaluate prints Table 1."),
 }

@@ -5,7 +5,8 @@ Two skills, each in four motion phases (what segmentation should recover):
 - ``switch_on(s)``: move above the knob handle of ``s`` in its off detent (saturated
   proportional law in the horizontal plane), descend onto it, drag it along the housing
   axis by the full travel (pushing along the axis while a proportional term keeps the
-  hand on the handle), lift to the hover height;
+  hand on the handle), lift to the hover height (and hold still for a moment before the
+  recording stops);
 - ``switch_off(s)``: the same from the on detent, dragging the other way.
 
 Expert references carry small Gaussian noise (``noise_m`` per axis, metres per period);
@@ -22,7 +23,6 @@ from bop_core.data.annotation import SkillVocabulary
 from bop_core.data.demonstration import Demonstration
 from platforms.slider_panel import (
     ENTITY_LABELS,
-    HANDLE_HEIGHT,
     HOVER_HEIGHT,
     TRAVEL,
     SliderPanelSimulator,
@@ -39,6 +39,7 @@ APPROACH_TOLERANCE = 0.003  # m: the approach phase ends this close to the handl
 DRAG_SPEED = 0.008  # m/period
 LIFT_SPEED = 0.008  # m/period
 DESCEND_SPEED = 0.008  # m/period
+DWELL_STEPS = 3  # periods the operator holds still at the end
 
 
 def _capped(step: np.ndarray, limit: float) -> np.ndarray:
@@ -60,6 +61,7 @@ class ScriptedOperator:
         self.skill, self.slider, self.rng, self.noise = skill, slider, rng, noise_m
         self.phase = "approach"
         self.start_knob: float | None = None
+        self.dwell = 0
 
     def __call__(self, sim: SliderPanelSimulator, _t: int) -> np.ndarray | None:
         slider = sim.scene.sliders[self.slider]
@@ -88,8 +90,14 @@ class ScriptedOperator:
                 return self._noisy(_capped(push + APPROACH_GAIN * (slider.handle() - ee),
                                            APPROACH_SPEED))
             self.phase = "lift"
-        if self.phase == "lift" and ee[2] < HOVER_HEIGHT - 1e-9:
-            return self._noisy(np.array([0.0, 0.0, min(LIFT_SPEED, HOVER_HEIGHT - ee[2])]))
+        if self.phase == "lift":
+            if ee[2] < HOVER_HEIGHT - 1e-9:
+                return self._noisy(np.array([0.0, 0.0, min(LIFT_SPEED, HOVER_HEIGHT - ee[2])]))
+            self.phase, self.dwell = "dwell", DWELL_STEPS
+        if self.phase == "dwell" and self.dwell > 0:
+            # the operator holds still a moment before the recording stops
+            self.dwell -= 1
+            return self._noisy(np.zeros(3))
         return None
 
     def _noisy(self, displacement: np.ndarray) -> np.ndarray:

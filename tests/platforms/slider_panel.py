@@ -31,12 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, Field
 
-from bop_core.augmentation import project_waypoints, waypoints_at_breakpoints
+from bop_core.augmentation import project_waypoints
 from bop_core.data.demonstration import Demonstration, Snapshot
 from bop_core.errors import ControlError, PerceptionError, PlatformError
 from bop_core.geometry import Pose, PoseEstimate
 from bop_core.planning.model import Atom
-from bop_core.segmentation import SegmentationConfig, segment_demonstration
 
 WORLD_FRAME = "world"
 DT = 0.1  # s, control period
@@ -44,15 +43,17 @@ TRAVEL = 0.12  # m, knob travel between the detents
 HANDLE_HEIGHT = 0.02  # m, height of the knob handle above the table
 HOVER_HEIGHT = 0.10  # m, transit height of the end effector
 ENGAGE_RADIUS = 0.02  # m, horizontal capture radius of the knob handle
-ENGAGE_HEIGHT = 0.035  # m, the end effector engages only below this height
+ENGAGE_HEIGHT = 0.045  # m, the end effector engages only below this height
 ACTION_NAMES = ("dx", "dy", "dz", "dyaw")
 ACTION_UNITS = ("m", "m", "m", "rad")
 ACTION_LIMITS = np.array([0.02, 0.02, 0.02, 0.1])  # per control period
-PLAN_SPEED = 0.01  # m per period of the control prior's reference trajectories
-PLAN_YAW_SPEED = 0.05  # rad per period
 WORKSPACE_LOW = np.array([-0.6, -0.6, 0.0])
 WORKSPACE_HIGH = np.array([0.6, 0.6, 0.3])
-YAW_RANGE = 0.25  # rad: housings stand at a yaw in [-YAW_RANGE, YAW_RANGE]
+#: rad: housings stand at a yaw in [-YAW_RANGE, YAW_RANGE]. 0 (housings aligned with the
+#: table's x axis) by default: with a dozen demonstrations per skill the learned policies
+#: do not generalise over housing yaw (min-max normalisation stretches the nearly
+#: constant rotation dims to [-1, 1], and the nets fit them as noise); positions vary.
+YAW_RANGE = 0.0
 ENTITY_LABELS: dict[str, str] = {"slider_a": "red_slider", "slider_b": "green_slider",
                                  "slider_c": "blue_slider"}
 #: observation channel of the end-effector pose: x, y, z (m), qx, qy, qz, qw
@@ -258,18 +259,19 @@ class SliderPanelControlPrior:
         self._platform.simulator.step(action)
 
     def plan_reference(self, waypoints: list[Pose]) -> np.ndarray:
-        """Straight segments through ``waypoints`` (``T_W_ee``) at :data:`PLAN_SPEED`."""
+        """References through ``waypoints`` (``T_W_ee``): each leg is split into the fewest
+        equal steps that keep every axis within :data:`ACTION_LIMITS`, so dense waypoints
+        keep their timing and sparse ones are joined by straight lines at full speed."""
         if len(waypoints) < 2:
             raise ControlError(f"plan_reference needs at least 2 waypoints, got {len(waypoints)}")
         rows = []
         for start, end in zip(waypoints[:-1], waypoints[1:], strict=True):
-            delta = end.translation - start.translation
             dyaw = float(np.angle(np.exp(1j * (yaw_of(end) - yaw_of(start)))))
-            steps = int(np.ceil(max(np.linalg.norm(delta) / PLAN_SPEED,
-                                    abs(dyaw) / PLAN_YAW_SPEED, 1e-12)))
-            if steps == 0 or (np.linalg.norm(delta) < 1e-9 and abs(dyaw) < 1e-9):
+            delta = np.concatenate([end.translation - start.translation, [dyaw]])
+            if np.abs(delta).max() < 1e-12:
                 continue
-            rows.extend([np.concatenate([delta / steps, [dyaw / steps]])] * steps)
+            steps = max(1, int(np.ceil(float(np.max(np.abs(delta) / ACTION_LIMITS)) - 1e-9)))
+            rows.extend([delta / steps] * steps)
         if not rows:
             raise ControlError("plan_reference: all waypoints coincide; nothing to track")
         return np.array(rows)
@@ -368,11 +370,16 @@ class SliderPanel:
                 target_entity: str) -> Demonstration:
         """Re-run ``demonstration`` on ``target_entity`` (eqs. 4-6 plus the motion planner).
 
-        The end-effector waypoints at the demonstration's breakpoints are re-based from the
-        source housing to the target housing, the start residual is spread along the arc
-        length, :meth:`SliderPanelControlPrior.plan_reference` connects them, and the
-        result is simulated in the demonstration's start scene with the knob states of the
-        two sliders swapped (the target plays the source's part).
+        Every end-effector waypoint of the demonstration is re-based from the source housing
+        to the target housing (eq. 4). The approach (up to the step before the source knob
+        first moves) also spreads the residual between the re-based start and where the end
+        effector really starts along its arc length (the start-residual form of eq. 6), so
+        it still ends on the target's handle; the rest keeps its pose relative to the
+        housing. The point gripper's yaw is kept as demonstrated. The control prior's
+        :meth:`~SliderPanelControlPrior.plan_reference` turns the waypoints into references,
+        simulated in the demonstration's start scene with the knob states of the two sliders
+        swapped (the target plays the source's part). Raises :class:`PlatformError` for
+        unknown entities and :class:`ControlError` when no reference can be planned.
         """
         start = PanelScene.from_metadata(demonstration.metadata.get("scene", {}))
         for which, name in (("source", source_entity), ("target", target_entity)):
@@ -386,19 +393,23 @@ class SliderPanel:
         src, tgt = scene.sliders[source_entity], scene.sliders[target_entity]
         src.knob, tgt.knob = tgt.knob, src.knob
         ee_rows = np.asarray(demonstration.observations[EE_POSE], dtype=float)
-        poses = [Pose(position=tuple(r[:3]), quaternion=tuple(r[3:])).as_matrix()
-                 for r in ee_rows]
-        last = Pose(position=tuple(ee_rows[-1, :3] + demonstration.actions[-1, :3]),
-                    quaternion=tuple(ee_rows[-1, 3:]))
-        stack = np.stack([*poses, last.as_matrix()])
-        segmentation = segment_demonstration(demonstration, SegmentationConfig(min_size=3))
-        skeleton = waypoints_at_breakpoints(stack, segmentation.breakpoints)
-        projected = project_waypoints(skeleton, start.sliders[source_entity].pose,
-                                      start.sliders[target_entity].pose,
-                                      start_pose=start.ee_pose)
-        actions = self.control_prior.plan_reference(
-            [Pose.from_matrix(m) for m in projected])
-        reference = iter(actions)
+        positions = np.vstack([ee_rows[:, :3], ee_rows[-1, :3] + demonstration.actions[-1, :3]])
+        stack = np.tile(np.eye(4), (len(positions), 1, 1))
+        stack[:, :3, 3] = positions
+        knob = np.asarray(demonstration.observations[f"knob.{source_entity}"], dtype=float)
+        moved = np.flatnonzero(np.abs(knob - knob[0]) > 1e-9)
+        contact = int(moved[0]) - 1 if len(moved) and moved[0] > 1 else len(positions) - 1
+        source_pose = start.sliders[source_entity].pose
+        target_pose = start.sliders[target_entity].pose
+        start_pose = np.eye(4)
+        start_pose[:3, 3] = start.ee_position
+        approach = project_waypoints(stack[:contact + 1], source_pose, target_pose,
+                                     start_pose=start_pose)
+        rest = project_waypoints(stack[contact:], source_pose, target_pose)
+        projected = np.concatenate([approach, rest[1:]])
+        yaw = np.arctan2(ee_rows[0, 5], ee_rows[0, 6]) * 2.0
+        waypoints = [yaw_pose(m[:3, 3], yaw) for m in projected]
+        reference = iter(self.control_prior.plan_reference(waypoints))
         skill = demonstration.ground_truth.get("skill")
         return record_demonstration(
             scene, lambda _sim, _t: next(reference, None),

@@ -1,0 +1,306 @@
+"""Executor (Algorithm 1): planning, closed-loop skills, checks, replanning, safety, logs.
+
+The skills here are scripted SkillPolicies that see only the oracle observation
+(``platforms.scripted_skills``), so every test runs in seconds without training; the
+learned skills are exercised in ``test_end_to_end.py``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from platforms.operator_model import demonstrate
+from platforms.scripted_skills import ClaimsSuccessSkill, FrozenSkill, ScriptedSliderSkill
+from platforms.slider_panel import ACTION_LIMITS, ACTION_NAMES, ENTITY_LABELS, SliderPanel
+
+from bop_core.errors import PDDLError, PolicyError
+from bop_core.executor import (
+    ExecutionError,
+    Executor,
+    ExecutorConfig,
+    OperatorSkill,
+    SnapshotStateEvaluator,
+    rename_atoms,
+)
+from bop_core.graph.model import TransitionGraph
+from bop_core.graph.reference_annotator import ReferenceAnnotator
+from bop_core.oracle import OracleError, build_layout
+from bop_core.planning.model import Atom
+from bop_core.planning.pddl_io import parse_domain
+
+#: the domain the ASP solver learns from the slider-panel demonstrations (p1: no slider is
+#: on, p2(x): slider x is on), written out so these tests do not depend on the solver
+DOMAIN = parse_domain("""(define (domain learned) (:requirements :strips)
+  (:predicates (p1) (p2 ?x1))
+  (:action switch_off :parameters (?x1) :precondition (and (p2 ?x1))
+    :effect (and (p1) (not (p2 ?x1))))
+  (:action switch_on :parameters (?x1) :precondition (and (p1))
+    :effect (and (p2 ?x1) (not (p1)))))""")
+PRUNED = [np.array([[0.01, 0.01, 0.01, 0.0]])]  # the demonstrations never use the wrist yaw
+
+
+def layout(operator: str):
+    return build_layout(DOMAIN.action(operator), action_demonstrations=PRUNED,
+                        action_names=ACTION_NAMES)
+
+
+def scripted_skills(**policies) -> dict[str, OperatorSkill]:
+    skills = {name: OperatorSkill(ScriptedSliderSkill(name), layout(name))
+              for name in ("switch_on", "switch_off")}
+    for name, policy in policies.items():
+        skills[name] = OperatorSkill(policy, layout(name))
+    return skills
+
+
+class PanelTruth:
+    """The platform capability ``evaluate_state``: the true state in the learned vocabulary."""
+
+    def __init__(self, platform: SliderPanel):
+        self.platform = platform
+        self.calls = 0
+
+    def evaluate_state(self) -> frozenset[Atom]:
+        self.calls += 1
+        on = [a.args[0] for a in self.platform.simulator.scene.true_atoms()]
+        return frozenset(Atom("p2", (s,)) for s in on) if on else frozenset({Atom("p1")})
+
+
+def on(slider: str) -> frozenset[Atom]:
+    return frozenset({Atom("p2", (slider,))})
+
+
+def executor(platform, tmp_path=None, *, evaluator="truth", config=None, **skills):
+    state = PanelTruth(platform) if evaluator == "truth" else evaluator
+    return Executor(platform, DOMAIN, scripted_skills(**skills), ENTITY_LABELS,
+                    state_evaluator=state, config=config or ExecutorConfig(),
+                    run_dir=tmp_path)
+
+
+def read_log(path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_a_task_is_planned_and_executed_closed_loop(tmp_path):
+    platform = SliderPanel()
+    platform.reset(11, on="slider_a")
+    outcome = executor(platform, tmp_path).run(on("slider_c"), on("slider_a"), name="a_to_c")
+    assert outcome.success, outcome.reason
+    assert outcome.plans == [["(switch_off slider_a)", "(switch_on slider_c)"]]
+    assert [(o.operator, o.args, o.status, o.effects_confirmed) for o in outcome.operators] == [
+        ("switch_off", ["slider_a"], "completed", True),
+        ("switch_on", ["slider_c"], "completed", True)]
+    assert platform.simulator.scene.ground_truth_state() == ("(on slider_c)",)
+    assert platform.stopped, "every run ends with the platform stopped"
+    # every command was within the platform's limits and used only the active dims
+    commands = np.array(platform.commands)
+    assert len(commands) == outcome.steps > 20
+    assert (np.abs(commands) <= ACTION_LIMITS + 1e-12).all() and (commands[:, 3] == 0).all()
+    log = read_log(tmp_path / "execution.jsonl")
+    assert not (tmp_path / "execution.jsonl.partial").exists()
+    kinds = [r["kind"] for r in log]
+    assert kinds[0] == "start" and kinds[-1] == "outcome" and kinds.count("plan") == 1
+    steps = [r for r in log if r["kind"] == "step"]
+    assert len(steps) == outcome.steps
+    first = steps[0]
+    for field in ("observation", "action_policy", "action_sent", "termination", "operator",
+                  "phase", "clamped", "time"):
+        assert field in first
+    assert len(first["observation"]) == layout("switch_off").observation_size
+    assert len(first["action_policy"]) == 3 and len(first["action_sent"]) == 4
+    np.testing.assert_allclose([s["action_sent"] for s in steps], commands)
+    groundings = [r for r in log if r["kind"] == "grounding"]
+    # rho maps the per-episode track ids (which do not reveal identity) to the entities
+    assert groundings[0]["rho"] == {platform.track_ids["slider_a"]: "slider_a"}
+    saved = json.loads((tmp_path / "outcome.json").read_text())
+    assert saved["success"] and saved["log_file"].endswith("execution.jsonl")
+
+
+def test_actions_are_clamped_to_the_platform_limits(tmp_path):
+    platform = SliderPanel()
+    platform.reset(12, on="slider_b")
+    outcome = executor(platform, tmp_path, switch_off=ScriptedSliderSkill("switch_off", 5.0),
+                       config=ExecutorConfig(operator_step_limit=300)).run(
+        frozenset({Atom("p1")}), on("slider_b"))
+    commands = np.array(platform.commands)
+    assert (np.abs(commands) <= ACTION_LIMITS + 1e-12).all()
+    steps = [r for r in read_log(tmp_path / "execution.jsonl") if r["kind"] == "step"]
+    clamped = [s for s in steps if s["clamped"]]
+    assert clamped, "the 5x policy must have been clamped"
+    assert max(np.abs(s["action_policy"]).max() for s in clamped) > ACTION_LIMITS[0]
+    assert outcome.steps == len(commands)
+
+
+def test_a_hanging_skill_times_out_and_the_platform_is_stopped(tmp_path):
+    platform = SliderPanel()
+    platform.reset(13, on="slider_a")
+    outcome = executor(platform, tmp_path, switch_off=FrozenSkill(),
+                       config=ExecutorConfig(operator_step_limit=25)).run(
+        on("slider_c"), on("slider_a"))
+    assert not outcome.success and outcome.failed_module == "skill"
+    assert outcome.operators[-1].status == "timed_out"
+    assert len(platform.commands) == 25 and platform.stopped
+    assert "did not terminate within 25 steps" in outcome.reason
+    assert read_log(tmp_path / "execution.jsonl")[-1]["failed_module"] == "skill"
+
+
+def test_perception_failure_mid_run_is_attributed_and_stops_the_platform():
+    platform = SliderPanel()
+    platform.reset(14, on="slider_a")
+
+    def break_camera(sim):
+        if len(platform.commands) == 10:
+            platform.perception.failing = True
+
+    platform.faults.after_apply = break_camera
+    outcome = executor(platform).run(on("slider_c"), on("slider_a"))
+    assert not outcome.success and outcome.failed_module == "perception"
+    assert "sensor disconnected" in outcome.reason
+    assert len(platform.commands) == 10 and platform.stopped
+
+
+@pytest.mark.parametrize("fault", ["nan_ee_pose", "missing_detection", "sensor_down"])
+def test_bad_sensor_data_fails_before_any_command(fault):
+    platform = SliderPanel()
+    platform.reset(15, on="slider_a")
+    if fault == "nan_ee_pose":
+        platform.faults.nan_ee_pose = True
+    elif fault == "missing_detection":
+        platform.perception.missing = {"slider_a"}
+    else:
+        platform.perception.failing = True
+    outcome = executor(platform, evaluator=None).run(on("slider_c"), on("slider_a"))
+    assert not outcome.success
+    assert outcome.failed_module == ("grounding" if fault == "missing_detection"
+                                     else "perception")
+    assert platform.commands == [], "nothing may reach the robot"
+    assert platform.stopped
+    if fault == "nan_ee_pose":
+        assert "NaN" in outcome.reason and "ee_pose" in outcome.reason
+
+
+def test_a_disturbance_is_noticed_and_the_task_replanned():
+    platform = SliderPanel()
+    platform.reset(16, on="slider_a")
+    disturbed = []
+
+    def someone_switches_b_on(sim):
+        a = sim.scene.sliders["slider_a"]
+        if not disturbed and not a.is_on and sim.scene.engaged is None:
+            sim.scene.sliders["slider_b"].knob = 0.06
+            disturbed.append(len(platform.commands))
+
+    platform.faults.after_apply = someone_switches_b_on
+    outcome = executor(platform).run(on("slider_c"), on("slider_a"))
+    assert disturbed, "the disturbance must have happened"
+    assert outcome.success, outcome.reason
+    assert outcome.replans == 1
+    assert outcome.plans == [["(switch_off slider_a)", "(switch_on slider_c)"],
+                             ["(switch_off slider_b)", "(switch_on slider_c)"]]
+    assert [o.args[0] for o in outcome.operators] == ["slider_a", "slider_b", "slider_c"]
+    # slider_a's operator did its job; the change to slider_b is not blamed on it
+    assert [o.effects_confirmed for o in outcome.operators] == [True, True, True]
+    assert platform.simulator.scene.ground_truth_state() == ("(on slider_c)",)
+
+
+def test_a_skill_that_claims_success_without_effects_is_blamed_after_bounded_replans():
+    platform = SliderPanel()
+    platform.reset(17, on="slider_a")
+    outcome = executor(platform, switch_off=ClaimsSuccessSkill(),
+                       config=ExecutorConfig(max_replans=2)).run(on("slider_c"), on("slider_a"))
+    assert not outcome.success and outcome.failed_module == "skill"
+    assert outcome.replans == 2 and len(outcome.plans) == 3
+    assert [o.effects_confirmed for o in outcome.operators] == [False, False, False]
+    assert platform.stopped
+
+
+def test_without_state_checks_the_executor_trusts_the_skills():
+    platform = SliderPanel()
+    platform.reset(18, on="slider_a")
+    truth = PanelTruth(platform)
+    outcome = Executor(platform, DOMAIN, scripted_skills(switch_off=ClaimsSuccessSkill()),
+                       ENTITY_LABELS, state_evaluator=truth,
+                       config=ExecutorConfig(check_states=False)).run(
+        on("slider_c"), on("slider_a"))
+    # open loop (the paper's Algorithm 1): the effects are assumed, so switch_on(c) ran
+    # against the interlock and the symbolic "success" is wrong; the checks exist for this
+    assert outcome.success and truth.calls == 0
+    assert platform.simulator.scene.ground_truth_state() == ("(on slider_a)",)
+
+
+def test_an_unreachable_goal_is_a_planning_failure_without_commands():
+    platform = SliderPanel()
+    platform.reset(19)
+    both = on("slider_a") | on("slider_c")  # the interlock allows one slider at a time
+    outcome = executor(platform).run(both, frozenset({Atom("p1")}))
+    assert not outcome.success and outcome.failed_module == "planning"
+    assert platform.commands == [] and platform.stopped
+
+
+def test_malformed_tasks_and_skills_are_rejected_before_any_command():
+    platform = SliderPanel()
+    platform.reset(20, on="slider_a")
+    with pytest.raises(PDDLError, match="unknown predicate"):
+        executor(platform).run({Atom("on", ("slider_c",))}, on("slider_a"))
+    with pytest.raises(PDDLError, match="unknown object"):
+        executor(platform).run(on("slider_z"), on("slider_a"))
+    with pytest.raises(ExecutionError, match="switch_on"):
+        Executor(platform, DOMAIN, {"switch_off": scripted_skills()["switch_off"]},
+                 ENTITY_LABELS)
+    wrong = scripted_skills()
+    wrong["switch_on"] = OperatorSkill(ScriptedSliderSkill("switch_on"), layout("switch_off"))
+    with pytest.raises(OracleError, match="layout is for operator 'switch_off'"):
+        Executor(platform, DOMAIN, wrong, ENTITY_LABELS)
+    platform.action_limits = lambda: (-np.ones(3), np.ones(3))  # a 3-dof robot
+    with pytest.raises(OracleError, match="takes 3"):
+        Executor(platform, DOMAIN, scripted_skills(), ENTITY_LABELS)
+    del platform.action_limits
+    with pytest.raises(PolicyError, match="SkillPolicy protocol"):
+        Executor(platform, DOMAIN, scripted_skills(switch_on=object()), ENTITY_LABELS)
+    assert platform.commands == []
+
+
+def test_without_an_initial_state_the_evaluator_supplies_it():
+    platform = SliderPanel()
+    platform.reset(21, on="slider_b")
+    outcome = executor(platform).run(on("slider_a"))
+    assert outcome.success and outcome.plans[0][0] == "(switch_off slider_b)"
+    platform.reset(21, on="slider_b")
+    with pytest.raises(ExecutionError, match="initial_state"):
+        executor(platform, evaluator=None).run(on("slider_a"))
+
+    class CheckingPanel(SliderPanel):
+        """A platform that offers the evaluate_state capability itself."""
+
+        def evaluate_state(self):
+            return PanelTruth(self).evaluate_state()
+
+    checking = CheckingPanel()
+    checking.reset(22, on="slider_c")
+    outcome = Executor(checking, DOMAIN, scripted_skills(), ENTITY_LABELS).run(on("slider_b"))
+    assert outcome.success and outcome.plans[0][0] == "(switch_off slider_c)"
+
+
+def test_snapshot_state_evaluator_recognises_training_states_through_the_annotator():
+    demos = [demonstrate("switch_on", "slider_a", 1, "on_a"),
+             demonstrate("switch_off", "slider_a", 2, "off_a")]
+    graph = TransitionGraph(name="g", labels=["switch_on", "switch_off"])
+    graph.add_node(0, metadata={"representative": "on_a:start"})
+    graph.add_node(1, metadata={"representative": "on_a:end"})
+    rho = {"o1": "slider_a"}
+    node_states = {0: frozenset({Atom("p1")}), 1: frozenset({Atom("p2", ("o1",))})}
+    platform = SliderPanel()
+    evaluator = SnapshotStateEvaluator(platform.snapshot, ReferenceAnnotator(), graph,
+                                       node_states, demos, rho)
+    platform.reset(5)
+    assert evaluator.evaluate_state() == {Atom("p1")} and evaluator.last_node == 0
+    platform.reset(6, on="slider_a")
+    assert evaluator.evaluate_state() == {Atom("p2", ("slider_a",))}
+    platform.reset(7, on="slider_b")  # never seen in training
+    assert evaluator.evaluate_state() is None and evaluator.last_node is None
+    assert rename_atoms(node_states[1], rho) == on("slider_a")
+    graph.add_node(2, metadata={"representative": "nowhere:start"})
+    with pytest.raises(ExecutionError, match="nowhere:start"):
+        SnapshotStateEvaluator(platform.snapshot, ReferenceAnnotator(), graph,
+                               {**node_states, 2: frozenset()}, demos, rho)
