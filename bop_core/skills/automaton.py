@@ -305,11 +305,8 @@ class SkillAutomaton:
         if not directory.is_dir():
             raise PolicyFileError("skill automaton directory does not exist", source=directory)
         manifest_path = directory / MANIFEST_FILE
-        manifest = read_manifest(manifest_path, AutomatonManifest, AUTOMATON_FORMAT)
-        if manifest.format_version != AUTOMATON_FORMAT_VERSION:
-            raise PolicyFileError(
-                f"field 'format_version' is {manifest.format_version}, this version reads "
-                f"{AUTOMATON_FORMAT_VERSION}", source=manifest_path)
+        manifest = read_manifest(manifest_path, AutomatonManifest, AUTOMATON_FORMAT,
+                                 AUTOMATON_FORMAT_VERSION)
         phases: list[SkillPhase] = []
         for j, entry in enumerate(manifest.phases):
             sub = Path(entry.directory)

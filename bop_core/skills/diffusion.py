@@ -550,11 +550,8 @@ class DiffusionSubPolicy:
         if not directory.is_dir():
             raise PolicyFileError("policy directory does not exist", source=directory)
         config_path = directory / CONFIG_FILE
-        manifest = read_manifest(config_path, DiffusionManifest, DIFFUSION_FORMAT)
-        if manifest.format_version != DIFFUSION_FORMAT_VERSION:
-            raise PolicyFileError(
-                f"field 'format_version' is {manifest.format_version}, this version reads "
-                f"{DIFFUSION_FORMAT_VERSION}; re-save the policy", source=config_path)
+        manifest = read_manifest(config_path, DiffusionManifest, DIFFUSION_FORMAT,
+                                 DIFFUSION_FORMAT_VERSION, remedy="re-save the policy")
         check_layout(manifest.config.layout, manifest.layout_fingerprint, expected_layout,
                      config_path)
         weights_path = directory / WEIGHTS_FILE

@@ -237,11 +237,13 @@ def write_json(path: Path, data: BaseModel | Mapping[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def read_manifest(path: Path, model: type[ManifestT], expected_format: str) -> ManifestT:
-    """Parse ``path`` (JSON) into ``model`` whose ``format`` field must be ``expected_format``.
+def read_manifest(path: Path, model: type[ManifestT], expected_format: str,
+                  expected_version: int | None = None, remedy: str = "") -> ManifestT:
+    """Parse ``path`` (JSON) into ``model`` whose ``format`` field must be ``expected_format``
+    and, when given, whose ``format_version`` must be ``expected_version``.
 
     Raises :class:`PolicyFileError` with the file, the line (for JSON syntax errors) or
-    the offending field.
+    the offending field; ``remedy`` (e.g. "re-save the policy") ends a version message.
     """
     if not path.is_file():
         raise PolicyFileError(f"{path.name} is missing; is this a directory written by "
@@ -256,11 +258,16 @@ def read_manifest(path: Path, model: type[ManifestT], expected_format: str) -> M
         raise PolicyFileError(f"field 'format' is {found!r}, expected {expected_format!r}; "
                               "this file was written by another component", source=path)
     try:
-        return model.model_validate(raw)
+        manifest = model.model_validate(raw)
     except ValidationError as exc:
         first = exc.errors()[0]
         field = ".".join(str(p) for p in first["loc"])
         raise PolicyFileError(f"field '{field}': {first['msg']}", source=path) from exc
+    if expected_version is not None and manifest.format_version != expected_version:
+        raise PolicyFileError(
+            f"field 'format_version' is {manifest.format_version}, this version reads "
+            f"{expected_version}" + (f"; {remedy}" if remedy else ""), source=path)
+    return manifest
 
 
 def save_tensors(path: Path, tensors: Mapping[str, Any], metadata: dict[str, str]) -> None:

@@ -398,11 +398,8 @@ class TerminationPredictor:
             raise PolicyFileError("termination predictor directory does not exist",
                                   source=directory)
         config_path = directory / CONFIG_FILE
-        manifest = read_manifest(config_path, TerminationManifest, TERMINATION_FORMAT)
-        if manifest.format_version != TERMINATION_FORMAT_VERSION:
-            raise PolicyFileError(
-                f"field 'format_version' is {manifest.format_version}, this version reads "
-                f"{TERMINATION_FORMAT_VERSION}; re-save the predictor", source=config_path)
+        manifest = read_manifest(config_path, TerminationManifest, TERMINATION_FORMAT,
+                                 TERMINATION_FORMAT_VERSION, remedy="re-save the predictor")
         check_layout(manifest.config.layout, manifest.layout_fingerprint, expected_layout,
                      config_path)
         weights_path = directory / WEIGHTS_FILE
