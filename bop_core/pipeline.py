@@ -92,15 +92,14 @@ def run_symbolic_pipeline(demos: Sequence[Demonstration], vocabulary: SkillVocab
     are node ids, or callables that pick a node of the learned graph (the user choosing
     snapshots), e.g. by the ground truth stored with a node.
     """
-    from bop_core.abstraction.report import abstraction_report
+    from bop_core.abstraction.artifacts import write_abstraction
     from bop_core.abstraction.solver import ASPAbstractionSolver
-    from bop_core.abstraction.verify import verify_abstraction
     from bop_core.graph.bisimulation import minimal_bisimulation
     from bop_core.graph.construction import build_graph
     from bop_core.graph.io import atomic_write_text, write_graph, write_snapshot_images
     from bop_core.graph.render import render_png, to_dot
     from bop_core.planning.fast_downward import FastDownwardPlanner
-    from bop_core.planning.pddl_io import save_domain, save_problem, write_domain, write_node_states
+    from bop_core.planning.pddl_io import save_problem, write_domain
     from bop_core.planning.problems import problem_from_nodes
 
     say = progress or (lambda _m: None)
@@ -137,14 +136,8 @@ def run_symbolic_pipeline(demos: Sequence[Demonstration], vocabulary: SkillVocab
     timings["ASP abstraction"] = time.perf_counter() - t0
     objects = result.stats["graph_objects"][asp_graph.name]
     states = result.node_states[asp_graph.name]
-    partial = not result.stats.get("complete", True)
-    verdict = verify_abstraction(asp_graph, result.domain, objects, states, partial=partial)
-    save_domain(result.domain, run_dir / "domain.pddl")
-    write_node_states(run_dir / "node_states.json", objects, states)
-    report_md = abstraction_report(result, [asp_graph.name],
-                                   {asp_graph.name: ("verified: " if verdict.ok else
-                                                     "REJECTED: ") + verdict.reason})
-    atomic_write_text(run_dir / "report.md", report_md)
+    written = write_abstraction(result, [asp_graph], run_dir)
+    report_md = written.report_md
 
     plans: dict[str, list[str]] = {}
     planner = FastDownwardPlanner()
@@ -177,7 +170,7 @@ def run_symbolic_pipeline(demos: Sequence[Demonstration], vocabulary: SkillVocab
         flagged=len(review.pending()), asp_input=asp_input,
         predicates=len(result.domain.predicates),
         actions={a.name: len(a.parameters) for a in result.domain.actions},
-        verified=verdict.ok, timings_s={k: round(v, 3) for k, v in timings.items()},
+        verified=written.verified, timings_s={k: round(v, 3) for k, v in timings.items()},
         plans=plans)
     atomic_write_text(run_dir / "summary.json", summary.model_dump_json(indent=2))
     write_html_report(run_dir, summary, write_domain(result.domain), report_md)

@@ -32,10 +32,6 @@ def _progress(quiet: bool):
     return say
 
 
-def _safe_name(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
-
-
 @click.command("abstract")
 @click.argument("graph_files", nargs=-1, required=True,
                 type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -62,11 +58,9 @@ def _safe_name(name: str) -> str:
 def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, max_predicates,
              max_predicate_arity, max_action_arity, max_static, solver, verify_again, quiet):
     """Learn the simplest STRIPS domain whose grounding regenerates GRAPH_FILES (.lp/.json)."""
-    from bop_core.abstraction.report import abstraction_report
+    from bop_core.abstraction.artifacts import write_abstraction
     from bop_core.abstraction.types import AbstractionBounds
-    from bop_core.abstraction.verify import verify_abstraction
     from bop_core.graph.io import atomic_write_text, read_graph
-    from bop_core.planning.pddl_io import save_domain, write_node_states
     from bop_core.plugins import load_backend
 
     graphs = [read_graph(p) for p in graph_files]
@@ -88,24 +82,8 @@ def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, m
                           f"{tried}\n\n## Conflicting edges\n\n{conflicts}\n")
         raise NoModelFound(f"{exc}\n(report: {out_dir / 'report.md'})") from exc
 
-    verdicts: dict[str, str] = {}
-    failed = False
-    partial_mode = not result.stats.get("complete", True)
-    graph_objects = result.stats.get("graph_objects", {})
-    for g in [*graphs, *checks]:
-        verdict = verify_abstraction(g, result.domain, graph_objects.get(g.name, result.objects),
-                                     result.node_states.get(g.name, {}), partial=partial_mode)
-        verdicts[g.name] = ("verified: " if verdict.ok else "REJECTED: ") + verdict.reason
-        failed |= not verdict.ok
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_domain(result.domain, out_dir / "domain.pddl")
-    for index, g in enumerate([*graphs, *checks]):
-        name = "node_states.json" if index == 0 else f"node_states_{_safe_name(g.name)}.json"
-        write_node_states(out_dir / name, graph_objects.get(g.name, result.objects),
-                          result.node_states.get(g.name, {}))
-    atomic_write_text(out_dir / "abstraction.json", result.model_dump_json(indent=2))
-    atomic_write_text(out_dir / "report.md",
-                      abstraction_report(result, [g.name for g in graphs], verdicts))
+    written = write_abstraction(result, [*graphs, *checks], out_dir)
+    verdicts, failed = written.verdicts, not written.verified
     st = result.stats
     click.echo(f"model: {len(result.domain.predicates)} predicates, "
                + ", ".join(f"{a.name}/{len(a.parameters)}" for a in result.domain.actions)
