@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import clingo
@@ -41,6 +41,7 @@ from bop_core.abstraction.asp_program import (
     fixed_model_facts,
     graph_facts,
 )
+from bop_core.abstraction.hints import EntityHints, hint_facts
 from bop_core.abstraction.types import Abstraction, AbstractionBounds
 from bop_core.abstraction.verify import verify_abstraction
 from bop_core.errors import AbstractionError
@@ -135,10 +136,18 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
     return out
 
 
-def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int) -> float:
-    """Rough size of the ground successor constraints: edges x groundings x ground atoms."""
+def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int,
+                       bound_parameters: int = 0, nodes: int = 0) -> float:
+    """Rough size of the ground successor constraints: edges x groundings x ground atoms.
+
+    With entity hints binding ``bound_parameters`` parameters of every edge, an edge has
+    only ``n ** (k - bound)`` groundings; the applicability rules (``nodes`` x all
+    groundings x predicates) then dominate.
+    """
     n = max(config.objects, 1)
-    return edges * n ** config.action_arity * config.predicates * n ** pred_arity
+    free = max(config.action_arity - bound_parameters, 0)
+    atoms = config.predicates * n ** pred_arity
+    return edges * n ** free * atoms + nodes * n ** config.action_arity * config.predicates
 
 
 def _reachable_from_root(graph: TransitionGraph) -> set[int]:
@@ -269,16 +278,25 @@ class ASPAbstractionSolver:
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
               time_limit_s: float | None = 120.0, progress: Progress | None = None, *,
               verify_graphs: Sequence[TransitionGraph] = (),
-              assume_complete: bool | None = None) -> Abstraction:
+              assume_complete: bool | None = None,
+              hints: Mapping[str, EntityHints] | None = None) -> Abstraction:
         """Find and verify a model of ``graphs``; also explain ``verify_graphs``.
 
         ``assume_complete``: True treats every graph as the full state space; False as
         partial (cover every observed edge, may add unobserved ones); None tries complete
-        first and falls back to partial. Raises :class:`AbstractionError` with the tried
-        bounds (and, when it can isolate them, the conflicting edges) if no model is found.
+        first and falls back to partial. ``hints`` (graph name -> :class:`EntityHints`, see
+        :mod:`~bop_core.abstraction.hints`) pin a learning graph's objects to its entities
+        (named after them) and bind each edge's first parameters to the entities its
+        demonstrations acted on. Raises :class:`AbstractionError` with the tried bounds
+        (and, when it can isolate them, the conflicting edges) if no model is found.
         """
         say = progress or (lambda _msg: None)
         bounds = bounds or AbstractionBounds()
+        self._hints = dict(hints or {})
+        unknown = sorted(set(self._hints) - {g.name for g in graphs})
+        if unknown:
+            raise AbstractionError(f"entity hints for graphs {unknown}, which are not among the "
+                                   f"learning graphs {[g.name for g in graphs]}")
         if not graphs:
             raise AbstractionError("no graphs given to learn from")
         for g in (*graphs, *verify_graphs):
@@ -387,7 +405,8 @@ class ASPAbstractionSolver:
 
     # ------------------------------------------------------------------ outer loop
     def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds,
-                 skipped: list[str], edges: int | None = None) -> Iterator[SearchConfig]:
+                 skipped: list[str], edges: int | None = None, bound: int = 0
+                 ) -> Iterator[SearchConfig]:
         """Growing tiers of upper bounds; inside a tier the solver minimises the model.
 
         A tier allows ``n`` objects, ``n + 1`` predicates and actions of arity ``k``: first
@@ -418,7 +437,8 @@ class ASPAbstractionSolver:
                                f"{config.predicates * n ** arity} ground atoms cannot tell "
                                f"{len(graph.nodes)} nodes apart")
                 continue
-            size = grounding_estimate(edges or len(graph.edges), config, arity)
+            size = grounding_estimate(edges or len(graph.edges), config, arity,
+                                      bound_parameters=bound, nodes=len(graph.nodes))
             if size > self.max_ground_size:
                 skipped.append(f"{config}: ruled out without solving: about {size:.1e} ground "
                                f"transition constraints exceed max_ground_size "
@@ -437,8 +457,18 @@ class ASPAbstractionSolver:
         mode = "complete" if complete else "partial"
         label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
         skipped: list[str] = []
+        first_hints = self._graph_hints(learning[0].name)
+        if first_hints is not None and bounds.num_objects is None:
+            bounds = bounds.model_copy(update={"num_objects": len(first_hints.entities)})
+        if first_hints is not None and first_hints.edges and bounds.max_action_arity is None:
+            # the hinted entities are the parameters a skill needs; more only on request
+            longest = max(len(v) for v in first_hints.edges.values())
+            bounds = bounds.model_copy(update={"max_action_arity": max(longest, 1)})
+        bound = 0
+        if first_hints is not None and first_hints.edges:
+            bound = min(len(v) for v in first_hints.edges.values())
         configs = list(self._configs(learning[0], bounds, skipped,
-                                     edges=sum(len(g.edges) for g in learning)))
+                                     edges=sum(len(g.edges) for g in learning), bound=bound))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         refuted: set[SearchConfig] = set()
         call_time = self.call_time_s
@@ -462,12 +492,18 @@ class ASPAbstractionSolver:
                         (1, config.objects + (0 if i == 1 else 3))
                     complete_nodes = (self._balls[g.name][1] if g.name in self._balls
                                       else None) if complete else set()
+                    graph_hints = self._graph_hints(g.name)
+                    if graph_hints is not None:
+                        rng = (len(graph_hints.entities), len(graph_hints.entities))
+                        programs += hint_facts(i, graph_hints, label_ids)
                     programs += graph_facts(GraphFacts(g, i, complete_nodes, rng), label_ids)
                 if bounds.max_static_predicates is not None:
                     programs.append(f":- #count {{ P : static(P) }} > "
                                     f"{bounds.max_static_predicates}.")
-                say(f"{mode}: trying {config} for up to {call_time:.0f} s")
                 limit = call_time if remaining is None else min(call_time, remaining)
+                if len(configs) == 1 and remaining is not None:
+                    limit = remaining  # one tier (e.g. pinned by hints): no restarts
+                say(f"{mode}: trying {config} for up to {limit:.0f} s")
                 out = _run_clingo(programs, [encoding_path("strips.lp")], labels, limit,
                                   self.optimize_time_s, self.threads, self.domain_name)
                 tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
@@ -476,6 +512,7 @@ class ASPAbstractionSolver:
                 if out.status == "unsat":
                     refuted.add(config)
                 elif out.status == "sat":
+                    self._name_objects(out.model, learning)
                     stats = {"complete": complete, "config": config.__dict__,
                              "first_model_s": round(out.first_model_s or 0.0, 3),
                              "best_model_s": round(out.best_model_s or 0.0, 3),
@@ -486,6 +523,28 @@ class ASPAbstractionSolver:
             call_time *= 2
             width += 1
         return None, {}
+
+    # ------------------------------------------------------------------ entity hints
+    def _graph_hints(self, name: str) -> EntityHints | None:
+        """Hints of a learning graph; a ball of a refuting graph uses the graph's hints."""
+        hints = getattr(self, "_hints", {})
+        return hints.get(name) or hints.get(name.split("[r=", 1)[0])
+
+    def _name_objects(self, model: DecodedModel, learning: list[TransitionGraph]) -> None:
+        """Rename the objects ``o1..on`` of hinted graphs to their entity names, in place."""
+        for i, g in enumerate(learning, start=1):
+            graph_hints = self._graph_hints(g.name)
+            if graph_hints is None or i not in model.objects:
+                continue
+            rename = {f"o{k}": e for k, e in enumerate(graph_hints.entities, start=1)}
+            model.objects[i] = [rename.get(o, o) for o in model.objects[i]]
+            model.node_states[i] = {
+                n: frozenset(Atom(a.predicate, tuple(rename.get(x, x) for x in a.args))
+                             for a in atoms)
+                for n, atoms in model.node_states.get(i, {}).items()}
+            model.edge_groundings[i] = {
+                key: [rename.get(o, o) for o in objs]
+                for key, objs in model.edge_groundings.get(i, {}).items()}
 
     # ------------------------------------------------------------------ verification
     @staticmethod

@@ -88,7 +88,8 @@ gatom(I,P,O,O2) :- obj(I,O), obj(I,O2), parity(P,2).
 % tree parent through the single grounding tmap/5 of the tree edge (inertia + effects,
 % add wins). This keeps the search to root valuations, schemas and groundings.
 { val(I,N,P,O1,O2) : gatom(I,P,O1,O2) } :- troot(I,N).
-1 { tmap(I,N,M,L,T) : tup(I,L,T) } 1 :- tree(I,N,M,L).
+1 { tmap(I,N,M,L,(A,B,C)) : tup(I,L,(A,B,C)), hfit(I,N,M,L,1,A), hfit(I,N,M,L,2,B),
+                                hfit(I,N,M,L,3,C) } 1 :- tree(I,N,M,L).
 emap(I,N,M,L,T) :- tmap(I,N,M,L,T).
 val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), addg(I,L,T,P,O1,O2).
 val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), val(I,N,P,O1,O2), not delg(I,L,T,P,O1,O2).
@@ -113,7 +114,8 @@ addg(I,L,T,P,O1,O2) :- add(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 
 % every edge is realised by at least one applicable grounding
-{ emap(I,N,M,L,T) : tup(I,L,T) } :- edge(I,N,M,L).
+{ emap(I,N,M,L,(A,B,C)) : tup(I,L,(A,B,C)), hfit(I,N,M,L,1,A), hfit(I,N,M,L,2,B),
+                            hfit(I,N,M,L,3,C) } :- edge(I,N,M,L).
 mapped(I,N,M,L) :- emap(I,N,M,L,_).
 :- edge(I,N,M,L), not drop(I,N,M,L), not mapped(I,N,M,L).
 :- emap(I,N,M,L,T), not app(I,N,L,T).
@@ -141,3 +143,15 @@ unobserved(I,N,L,T) :- node(I,N), not complete(I,N), app(I,N,L,T), not realised(
 #show obj/2. #show pred/1. #show parity/2. #show aarity/2. #show neq/3.
 #show pre/4. #show add/4. #show del/4. #show val/5. #show static/1.
 #show unobserved/4. #show emap/5.
+
+% ---------------------------------------------------------------- entity hints
+% hint(I,N,M,L,K,O): the demonstrations of edge N -L-> M acted on object O as the action's
+% K-th parameter (hints.py). The action needs at least K parameters and the edge's
+% grounding binds parameter K to O. hfit/6 (values a grounding may take at position K)
+% is derived from facts only, so the grounder drops every grounding a hint excludes.
+#defined hint/6.
+hinted(I,N,M,L,K) :- hint(I,N,M,L,K,_).
+hfit(I,N,M,L,K,O) :- hint(I,N,M,L,K,O).
+hfit(I,N,M,L,K,O) :- edge(I,N,M,L), K = 1..3, cand(I,O), not hinted(I,N,M,L,K).
+hfit(I,N,M,L,K,0) :- edge(I,N,M,L), K = 1..3, not hinted(I,N,M,L,K).
+:- hint(I,N,M,L,K,O), aarity(L,A), A < K.

@@ -1,0 +1,108 @@
+"""Entity hints: demonstrations name the entities a skill acted on; the ASP search uses them.
+
+The graphs are the physical forklift yard's state space (at most one pallet per place),
+generated here from first principles: navigate between places, load a pallet standing at
+the forklift's place, unload the carried pallet at a free place. Each edge carries the
+entities of its skill, in the platform's order (navigate: [target, source]; load / unload:
+[pallet, place]), exactly as forklift demonstrations record them.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from bop_core.abstraction.hints import EntityHints, edge_key, entity_hints
+from bop_core.abstraction.solver import ASPAbstractionSolver
+from bop_core.abstraction.verify import verify_abstraction
+from bop_core.data.demonstration import Demonstration, Snapshot
+from bop_core.errors import AbstractionError, DemonstrationError
+from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
+
+
+def yard_graph(pallets: list[str], places: list[str], start: list[str]
+               ) -> tuple[TransitionGraph, EntityHints]:
+    """Reachable states ``(forklift place, pallet positions)``, 'F' = on the forks."""
+    first = (places[0], tuple(start))
+    index = {first: 0}
+    edges: dict[tuple[int, str, int], tuple[str, ...]] = {}
+    queue = [first]
+    while queue:
+        state = queue.pop(0)
+        at, positions = state
+        moves = [("navigate", (p, positions), (p, at)) for p in places if p != at]
+        if "F" not in positions:
+            moves += [("load_pallet", (at, positions[:i] + ("F",) + positions[i + 1:]),
+                       (pallets[i], at)) for i, p in enumerate(positions) if p == at]
+        elif at not in positions:
+            i = positions.index("F")
+            moves.append(("unload_pallet", (at, positions[:i] + (at,) + positions[i + 1:]),
+                          (pallets[i], at)))
+        for label, nxt, entities in moves:
+            if nxt not in index:
+                index[nxt] = len(index)
+                queue.append(nxt)
+            edges[(index[state], label, index[nxt])] = entities
+    graph = TransitionGraph(
+        name="yard", labels=sorted({lab for _, lab, _ in edges}),
+        nodes={i: GraphNode(id=i) for i in index.values()},
+        edges=[GraphEdge(source=a, target=b, label=lab) for a, lab, b in sorted(edges)])
+    hints = EntityHints(entities=tuple(pallets + places),
+                        edges={edge_key(*k): v for k, v in edges.items()})
+    return graph, hints
+
+
+def test_hinted_objects_are_the_entities_and_groundings_follow_the_hints():
+    graph, hints = yard_graph(["pallet"], ["site", "zone"], ["site"])
+    abstraction = ASPAbstractionSolver(threads=1).solve([graph], time_limit_s=60,
+                                                        hints={"yard": hints})
+    assert sorted(abstraction.objects) == ["pallet", "site", "zone"]
+    groundings = abstraction.stats["edge_groundings"]["yard"]
+    for key, entities in hints.edges.items():
+        assert tuple(groundings[key][:len(entities)]) == entities, key
+    states = abstraction.node_states["yard"]
+    verdict = verify_abstraction(graph, abstraction.domain, abstraction.objects, {0: states[0]})
+    assert verdict.ok, verdict.reason
+
+
+def test_two_pallets_three_places_are_learned_with_hints():
+    """Five entities: without hints the search finds nothing in minutes (benchmarks)."""
+    graph, hints = yard_graph(["a", "b"], ["sa", "sb", "z"], ["sa", "sb"])
+    assert (len(graph.nodes), len(graph.edges)) == (36, 96)
+    abstraction = ASPAbstractionSolver(threads=2).solve([graph], time_limit_s=90,
+                                                        assume_complete=True,
+                                                        hints={"yard": hints})
+    verdict = verify_abstraction(graph, abstraction.domain, abstraction.objects,
+                                 {0: abstraction.node_states["yard"][0]})
+    assert verdict.ok, verdict.reason
+    assert all(len(a.parameters) == 2 for a in abstraction.domain.actions)
+
+
+def test_hints_from_demonstrations_keep_the_common_prefix_and_name_bad_metadata():
+    graph = TransitionGraph(name="g", labels=["load"], nodes={0: GraphNode(id=0),
+                                                             1: GraphNode(id=1)},
+                            edges=[GraphEdge(source=0, target=1, label="load",
+                                             demonstrations=["d1", "d2"])])
+
+    def demo(demo_id: str, entities) -> Demonstration:
+        import numpy as np
+
+        snap = Snapshot(image=np.zeros((4, 4, 3), np.uint8), time=0.0)
+        return Demonstration(id=demo_id, times=np.arange(2.0), actions=np.zeros((2, 1)),
+                             observations={}, start=snap, end=snap,
+                             metadata={"entities": entities})
+
+    hints = entity_hints(graph, [demo("d1", ["p1", "l1"]), demo("d2", ["p1", "l2"])])
+    assert hints.edges == {"0 load 1": ("p1",)}
+    assert hints.entities == ("l1", "l2", "p1")
+    with pytest.raises(DemonstrationError, match="d2.*entities"):
+        entity_hints(graph, [demo("d1", ["p1"]), demo("d2", "p1")])
+    with pytest.raises(DemonstrationError, match="'d2', which was not given"):
+        entity_hints(graph, [demo("d1", ["p1"])])
+
+
+def test_hints_must_name_known_entities_and_graphs():
+    with pytest.raises(AbstractionError, match="not among the graph's entities"):
+        EntityHints(entities=("a",), edges={"0 x 1": ("b",)})
+    graph, hints = yard_graph(["pallet"], ["site", "zone"], ["site"])
+    with pytest.raises(AbstractionError, match="not among the learning graphs"):
+        ASPAbstractionSolver(threads=1).solve([graph], hints={"other": hints})
