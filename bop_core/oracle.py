@@ -298,13 +298,17 @@ def _assemble(operator: str, parameters: tuple[str, ...], entities: tuple[str, .
 def build_layout(action: Action, *, action_demonstrations: Sequence[np.ndarray] | None = None,
                  action_size: int | None = None, action_names: Sequence[str] = (),
                  rotation_encoding: RotationEncoding = "6d", offset_axes: AxesSpec = POSITION_AXES,
-                 unused_tolerance: float = 1e-9) -> ObservationLayout:
+                 unused_tolerance: float = 1e-9,
+                 relative_transform: Literal["unary", "all"] = "unary") -> ObservationLayout:
     """The observation/action layout of one operator's policy.
 
     Observation: for each entity of :func:`operator_entities` (in that order) its
     ``offset`` on ``offset_axes`` (all three by default; a mapping entity -> axes restricts
     them per entity, e.g. a ground location seen only in ``("x", "y")``); for a unary
-    operator also ``relative_translation`` and ``relative_rotation``.
+    operator also ``relative_translation`` and ``relative_rotation``. With
+    ``relative_transform="all"`` every entity gets the relative transform (for platforms
+    whose actions are expressed in the end-effector frame, e.g. a vehicle steering toward
+    a pallet must see its heading error; eq. 22 alone gives world-axis offsets only).
 
     Actions: ``action_demonstrations`` (the operator's ``(T, m)`` control references) fix
     ``action_size`` and the active dims (:func:`active_action_dimensions`); without them
@@ -315,9 +319,12 @@ def build_layout(action: Action, *, action_demonstrations: Sequence[np.ndarray] 
     unary = len(entities) == 1
     blocks: list[tuple[str, Component, tuple[str, ...]]] = [
         (e, "offset", _axes_for(offset_axes, e)) for e in entities]
-    if unary:
-        blocks.append((entities[0], "relative_translation", POSITION_AXES))
-        blocks.append((entities[0], "relative_rotation", ROTATION_AXES[rotation_encoding]))
+    if relative_transform not in ("unary", "all"):
+        raise OracleError(f"relative_transform must be 'unary' or 'all', got "
+                          f"{relative_transform!r}")
+    for entity in entities if (unary or relative_transform == "all") else ():
+        blocks.append((entity, "relative_translation", POSITION_AXES))
+        blocks.append((entity, "relative_rotation", ROTATION_AXES[rotation_encoding]))
     if action_demonstrations is not None:
         dims = active_action_dimensions(action_demonstrations, unused_tolerance)
         width = int(np.asarray(action_demonstrations[0]).shape[1])

@@ -48,7 +48,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -89,7 +89,8 @@ class TrainingConfig(BaseModel):
     filled in per operator). ``n_phases`` fixes ``J_i`` per operator name (otherwise the
     segmentation decides). Each phase may run ``phase_step_margin`` times its longest
     demonstrated duration plus ``phase_step_extra`` steps before it times out.
-    ``offset_axes`` / ``rotation_encoding`` shape the oracle observation. ``threads`` sets
+    ``offset_axes`` / ``rotation_encoding`` / ``relative_transform`` shape the oracle
+    observation (:func:`~bop_core.oracle.build_layout`). ``threads`` sets
     torch's intra-op threads while training (``None`` keeps torch's setting; 1 is fastest
     on a small shared CPU).
     """
@@ -103,6 +104,7 @@ class TrainingConfig(BaseModel):
     termination: dict[str, Any] = {}
     rotation_encoding: RotationEncoding = "6d"
     offset_axes: tuple[str, ...] = ("x", "y", "z")
+    relative_transform: Literal["unary", "all"] = "unary"
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
     phase_min_fraction: float = Field(0.5, ge=0.0, le=1.0)
@@ -501,7 +503,8 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     names = demos[0].metadata.get("action_names") or ()
     layout = build_layout(action, action_demonstrations=[d.actions for d in demos],
                           action_names=list(names), rotation_encoding=config.rotation_encoding,
-                          offset_axes=config.offset_axes)
+                          offset_axes=config.offset_axes,
+                          relative_transform=config.relative_transform)
     bindings = list(bindings)
     if augment is not None:
         extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,

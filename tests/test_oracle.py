@@ -69,6 +69,23 @@ def test_binary_layout_holds_one_offset_per_entity():
     assert layout.active_action_dims == (0, 1, 2)
 
 
+def test_relative_transform_for_all_entities_sees_the_heading_error():
+    layout = build_layout(LOAD, action_size=3, relative_transform="all",
+                          rotation_encoding="rotvec")
+    assert layout.observation_size == 3 * (3 + 3 + 3)
+    binding = {"?f": "forklift", "?p": "pallet2", "?l": "zone_a"}
+    poses = {name: pose((float(k), 1.0, 0.0)) for k, name in enumerate(binding.values())}
+    straight = build_observation(layout, poses, pose((0.0, 0.0, 0.0)), binding)
+    turned = build_observation(layout, poses, pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.3)),
+                               binding)
+    names = layout.dimension_names()
+    yaw = [i for i, n in enumerate(names) if n.startswith("?p.relative_rotation")][-1]
+    assert straight[yaw] == pytest.approx(0.0, abs=1e-9)
+    assert turned[yaw] == pytest.approx(-0.3, abs=1e-6)  # the entity seen from the turned ee
+    with pytest.raises(OracleError, match="relative_transform"):
+        build_layout(LOAD, action_size=3, relative_transform="some")
+
+
 def test_observation_is_entity_minus_end_effector():
     layout = build_layout(LOAD, action_size=3)
     poses = {"forklift": np.array([1.0, 2.0, 0.0]), "pallet2": np.array([5.0, -1.0, 0.2]),
