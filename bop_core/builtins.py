@@ -27,3 +27,10 @@ def annotators() -> list[Backend]:
     return [Backend("annotator", "reference",
                     "bop_core.graph.reference_annotator:ReferenceAnnotator",
                     "Simulator ground-truth annotator (labels and states from ground_truth)")]
+
+
+@hookimpl
+def scenarios() -> list[Backend]:
+    return [Backend("scenario", "forklift-symbolic",
+                    "bop_core.scenarios.forklift_symbolic:ForkliftSymbolicScenario",
+                    "Schematic forklift demos (2 pallets, 2 locations): graph, ASP, plans")]

@@ -44,6 +44,7 @@ HOOK_BY_KIND: dict[str, str] = {
     "skill_policy": "skill_policies",
     "platform": "platforms",
     "perception": "perceptions",
+    "scenario": "scenarios",
 }
 KIND_BY_HOOK: dict[str, str] = {hook: kind for kind, hook in HOOK_BY_KIND.items()}
 
@@ -134,4 +135,9 @@ class BackendHooks:
     @hookspec
     def perceptions(self) -> list[Backend]:
         """Perception stacks (:class:`bop_core.protocols.Perception`)."""
+        return []
+
+    @hookspec
+    def scenarios(self) -> list[Backend]:
+        """End-to-end runs for ``bop demo`` (:class:`bop_core.protocols.Scenario`)."""
         return []

@@ -25,6 +25,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     import numpy as np
 
     from bop_core.abstraction.types import Abstraction, AbstractionBounds
@@ -33,6 +35,7 @@ if TYPE_CHECKING:
     from bop_core.geometry import Pose, PoseEstimate
     from bop_core.graph.model import TransitionGraph
     from bop_core.planning.model import Domain, Plan, Problem
+    from bop_core.scenarios.base import ScenarioOptions, ScenarioResult
 
 
 @runtime_checkable
@@ -255,6 +258,26 @@ class Platform(Protocol):
         ...
 
 
+@runtime_checkable
+class Scenario(Protocol):
+    """An end-to-end run of the method (``bop demo NAME``): record or load demonstrations,
+    learn, evaluate, and write ``out_dir/report.html``.
+
+    ``name`` is what users type; ``description`` one line for ``bop plugins``.
+    """
+
+    name: str
+    description: str
+
+    def run(self, out_dir: Path, options: ScenarioOptions,
+            progress: Callable[[str], None]) -> ScenarioResult:
+        """Run into the empty directory ``out_dir`` and report every stage through
+        ``progress``. Returns the result even when a stage fails (``ok=False``, with the
+        report saying which); raises :class:`~bop_core.errors.BopError` only for input
+        that makes the run impossible (naming the option or file)."""
+        ...
+
+
 #: Backend kind (as used by :mod:`bop_core.plugins`) -> the protocol its backends satisfy.
 PROTOCOL_BY_KIND: dict[str, type] = {
     "annotator": Annotator,
@@ -263,6 +286,7 @@ PROTOCOL_BY_KIND: dict[str, type] = {
     "skill_policy": SkillPolicy,
     "platform": Platform,
     "perception": Perception,
+    "scenario": Scenario,
 }
 
 

@@ -111,3 +111,65 @@ def generate_demonstrations(per_skill: int, seed: int = 0, task: str = "forklift
                               "target_node": edge.target}))
     order = rng.permutation(len(demos))
     return [demos[i] for i in order]
+
+
+class ForkliftSymbolicScenario:
+    """``bop demo forklift-symbolic``: the symbolic lane on schematic forklift demos.
+
+    Demonstrations of the paper's forklift task (2 pallets, 2 locations) with schematic
+    snapshots -> annotator (the reference annotator optionally with the paper's measured
+    VLM error rates) -> graph -> bisimulation -> ASP domain -> verification -> plans,
+    including the 8-operator two-pallet, two-zone task of paper 5.2.2 on a larger
+    instance that no demonstration shows.
+    """
+
+    name = "forklift-symbolic"
+    description = "Schematic forklift demos (2 pallets, 2 locations): graph, ASP, plans"
+
+    def run(self, out_dir, options, progress):
+        from bop_core.data.demonstration import save_demonstrations
+        from bop_core.pipeline import run_symbolic_pipeline
+        from bop_core.planning.state_space import state_space
+        from bop_core.plugins import load_backend
+        from bop_core.scenarios.base import ScenarioResult
+
+        time_limit = options.time_limit_s or 180.0
+        if options.quick:
+            time_limit = min(time_limit, 90.0)
+        demos = generate_demonstrations(options.demos_per_skill or 16, seed=options.seed)
+        save_demonstrations(demos, out_dir / "demonstrations")
+        kwargs = dict(options.annotator_options)
+        if options.annotator == "reference":
+            kwargs.setdefault("seed", options.seed)
+        backend = load_backend("annotator", options.annotator, **kwargs)
+
+        true_domain, long_task = load_task("forklift_long_horizon")
+        big_graph, big_truth = state_space(true_domain, long_task)
+        # the larger task's transitions carry the user's skill names, as the graph does
+        for edge in big_graph.edges:
+            edge.label = SKILL_OF_ACTION[edge.label]
+        big_graph.labels = [SKILL_OF_ACTION[lab] for lab in big_graph.labels]
+        wanted = {str(a) for a in long_task.goal} | {"(forklift_at zone2)"}
+        goal = next(n for n, s in sorted(big_truth.items()) if wanted <= {str(a) for a in s})
+
+        def snapshot_with(*atoms: str):
+            """Pick the graph node whose snapshot shows ``atoms`` (the user's choice)."""
+            def pick(graph) -> int:
+                return next(n for n, node in sorted(graph.nodes.items())
+                            if set(atoms) <= set(node.metadata.get("ground_truth_state", ())))
+            return pick
+
+        # swap the two pallets (forklift starts at o3 with pallet o1, o2 at o4)
+        swap = ("swap_pallets", None,
+                snapshot_with("(at o1 o3)", "(at o2 o4)", "(forklift_at o3)",
+                              "(free_forklift)"),
+                snapshot_with("(at o1 o4)", "(at o2 o3)", "(forklift_at o3)",
+                              "(free_forklift)"))
+        tasks = [swap, ("long_horizon_two_pallets_two_zones", big_graph, 0, goal)]
+        summary = run_symbolic_pipeline(demos, vocabulary(), backend, out_dir,
+                                        time_limit_s=time_limit, tasks=tasks,
+                                        progress=progress)
+        return ScenarioResult(report=str(out_dir / "report.html"), ok=summary.verified,
+                              failure="" if summary.verified else
+                              "the learned domain did not pass verification",
+                              summary=summary.model_dump(mode="json"))
