@@ -106,3 +106,26 @@ def test_hints_must_name_known_entities_and_graphs():
     graph, hints = yard_graph(["pallet"], ["site", "zone"], ["site"])
     with pytest.raises(AbstractionError, match="not among the learning graphs"):
         ASPAbstractionSolver(threads=1).solve([graph], hints={"other": hints})
+
+
+def test_partial_simplification_keeps_preconditions_that_forbid_unobserved_transitions():
+    from bop_core.abstraction.solver import simplify_domain, unobserved_transitions
+    from bop_core.planning.model import Action, Atom, Domain, Predicate
+
+    mark = Action(name="mark", parameters=("?x",), preconditions=(Atom("p", ("?x",)),),
+                  add_effects=(Atom("done", ("?x",)),))
+    domain = Domain(name="d", predicates=(Predicate(name="p", arity=1),
+                                          Predicate(name="done", arity=1)), actions=(mark,))
+    graph = TransitionGraph(name="g", labels=["mark"], nodes={0: GraphNode(id=0),
+                                                             1: GraphNode(id=1)},
+                            edges=[GraphEdge(source=0, target=1, label="mark")])
+    states = {0: frozenset({Atom("p", ("o1",))}),
+              1: frozenset({Atom("p", ("o1",)), Atom("done", ("o1",))})}
+    objects = ["o1", "o2"]
+    bare = domain.model_copy(update={"actions": (mark.model_copy(update={"preconditions": ()}),)})
+    # at node 0 mark(o1) is the observed edge; node 1 re-marks o1 (unobserved) ...
+    assert unobserved_transitions(domain, graph, objects, states) == 1
+    # ... and without (p ?x) mark(o2) is applicable in both nodes as well
+    assert unobserved_transitions(bare, graph, objects, states) == 3
+    kept = simplify_domain(domain, [graph], {"g": states}, {"g": objects}, partial=True)
+    assert kept.actions[0].preconditions == (Atom("p", ("?x",)),)

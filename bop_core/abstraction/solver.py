@@ -78,8 +78,9 @@ class SearchConfig:
 
 def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str],
                 call_time_s: float, optimize_time_s: float, threads: int,
-                domain_name: str) -> CallOutcome:
-    """Ground and solve once; stop ``optimize_time_s`` after the first model."""
+                domain_name: str, total_s: float | None = None) -> CallOutcome:
+    """Ground and solve once; stop ``optimize_time_s`` after the first model, and in any
+    case ``total_s`` after solving began (when given)."""
     ctl = clingo.Control([f"--parallel-mode={threads}", "--opt-mode=opt"] if threads > 1
                          else ["--opt-mode=opt"])
     for path in files:
@@ -107,6 +108,8 @@ def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str]
             now = time.perf_counter()
             limit = deadline if outcome.first_model_s is None else min(
                 deadline + optimize_time_s, t0 + outcome.first_model_s + optimize_time_s)
+            if total_s is not None:
+                limit = min(limit, t0 + total_s)
             if now >= limit:
                 break
             finished = handle.wait(min(0.05, limit - now))
@@ -209,6 +212,28 @@ def ball_subgraph(graph: TransitionGraph, radius: int) -> tuple[TransitionGraph,
     return sub, complete
 
 
+def unobserved_transitions(domain: Domain, graph: TransitionGraph,
+                           objects: Sequence[str], states: dict[int, frozenset[Atom]]) -> int:
+    """Groundings applicable in a node of ``graph`` that realise none of its observed edges
+    (the transitions a partial model adds; the ASP search minimises them first)."""
+    from bop_core.abstraction.asp_program import pddl_identifier
+    from bop_core.planning.state_space import ground_operators
+
+    operators = ground_operators(domain, objects)
+    observed: dict[int, set[tuple[str, frozenset[Atom]]]] = {}
+    for e in graph.edges:
+        if e.target in states:
+            observed.setdefault(e.source, set()).add((pddl_identifier(e.label),
+                                                      states[e.target]))
+    count = 0
+    for node, state in states.items():
+        seen = observed.get(node, set())
+        for op in operators:
+            if op.pre <= state and (op.action.name, (state - op.delete) | op.add) not in seen:
+                count += 1
+    return count
+
+
 def simplify_domain(domain: Domain, graphs: Sequence[TransitionGraph],
                     states: dict[str, dict[int, frozenset[Atom]]],
                     objects: dict[str, list[str]], partial: bool,
@@ -217,15 +242,24 @@ def simplify_domain(domain: Domain, graphs: Sequence[TransitionGraph],
 
     The optimiser may stop before the smallest model; every literal whose removal still
     lets the verifier regenerate every graph (with the same node valuations) is removed,
-    one at a time, in a fixed order, so the result is deterministic.
+    one at a time, in a fixed order, so the result is deterministic. For partial graphs a
+    literal also stays when dropping it would add unobserved transitions (the search's
+    first objective).
     """
+    open_graphs = [g for g in graphs if partial or g.name in partial_names]
+
+    def added(candidate: Domain) -> int:
+        return sum(unobserved_transitions(candidate, g, objects[g.name], states[g.name])
+                   for g in open_graphs)
+
+    baseline = added(domain) if open_graphs else 0
 
     def explains(candidate: Domain) -> bool:
         # a candidate that reaches more states than the graph has is wrong: stop early
         return all(verify_abstraction(g, candidate, objects[g.name], states[g.name],
                                       partial=partial or g.name in partial_names,
                                       max_states=len(g.nodes) + 1).ok
-                   for g in graphs)
+                   for g in graphs) and (not open_graphs or added(candidate) <= baseline)
 
     current = domain
     for index in range(len(domain.actions)):
@@ -501,11 +535,14 @@ class ASPAbstractionSolver:
                     programs.append(f":- #count {{ P : static(P) }} > "
                                     f"{bounds.max_static_predicates}.")
                 limit = call_time if remaining is None else min(call_time, remaining)
+                optimize, total = self.optimize_time_s, None
                 if len(configs) == 1 and remaining is not None:
-                    limit = remaining  # one tier (e.g. pinned by hints): no restarts
+                    # one tier (e.g. pinned by hints): no restarts, and the time left
+                    # optimises the model (sparse partial graphs need it)
+                    limit = optimize = total = remaining
                 say(f"{mode}: trying {config} for up to {limit:.0f} s")
                 out = _run_clingo(programs, [encoding_path("strips.lp")], labels, limit,
-                                  self.optimize_time_s, self.threads, self.domain_name)
+                                  optimize, self.threads, self.domain_name, total_s=total)
                 tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
                              f"(grounding {out.ground_s:.2f} s)")
                 say(tried[-1])
