@@ -527,9 +527,13 @@ class Executor:
         if unknown:
             raise GroundingError(f"entities {unknown} have no perception label; known: "
                                  f"{sorted(self.entity_labels)}")
+        # a track reported under an entity's own name (a static map's place) is that entity
+        tracks = {d.track_id for d in detections}
+        pinned = {e: e for e in entities if e in tracks}
         grounding = ground_entities(
             detections, {e: self.entity_labels[e] for e in entities}, state,
-            self.relation_evaluators, anchors=self.anchors or None, allow_extra_detections=True)
+            self.relation_evaluators, anchors=self.anchors or None, allow_extra_detections=True,
+            pinned=pinned)
         return grounding, detections
 
     def _detections(self) -> list[PoseEstimate]:

@@ -163,7 +163,8 @@ def ground_entities(detections: Mapping[str, Any] | Sequence[PoseEstimate],
                     appearance_similarity: Callable[[Detection, str], float] | None = None,
                     appearance_weight: float = 0.1, allow_extra_detections: bool = False,
                     tie_tolerance: float = 1e-9, max_alternatives: int = 10,
-                    max_search_nodes: int = 200_000) -> Grounding:
+                    max_search_nodes: int = 200_000,
+                    pinned: Mapping[str, str] | None = None) -> Grounding:
     """The bijection rho: tracks -> entities that best explains ``symbolic_state``.
 
     ``detections``: track id -> ``(label, pose)`` (or :class:`Detection`, or a list of
@@ -175,6 +176,8 @@ def ground_entities(detections: Mapping[str, Any] | Sequence[PoseEstimate],
     entity_label)`` replaces exact label equality; ``appearance_similarity(detection,
     entity)`` in ``[0, 1]`` adds an appearance term. With ``allow_extra_detections``
     surplus detections (clutter) stay unmatched; otherwise the counts must be equal.
+    ``pinned`` (entity -> track id) fixes entities whose track is known, e.g. places of a
+    static map reported under their own names.
 
     Raises :class:`GroundingError` when no label-consistent bijection exists (naming the
     labels that are short of detections), when an anchor is also an entity, when an
@@ -196,6 +199,12 @@ def ground_entities(detections: Mapping[str, Any] | Sequence[PoseEstimate],
             "a bijection (pass allow_extra_detections=True to ignore clutter)"
             + _label_report(dets, entities))
     compatible = label_compatible or (lambda det_label, ent_label: det_label == ent_label)
+    pin = dict(pinned or {})
+    unknown_pins = sorted(t for t in pin.values() if t not in dets)
+    if unknown_pins:
+        raise GroundingError(f"pinned tracks {unknown_pins} are not among the detections "
+                             f"{sorted(dets)}")
+    pinned_tracks = set(pin.values())
 
     # appearance matrix and label consistency
     n_e, n_d = len(entity_names), len(tracks)
@@ -205,6 +214,9 @@ def ground_entities(detections: Mapping[str, Any] | Sequence[PoseEstimate],
         for j, track in enumerate(tracks):
             required = entities[entity]
             allowed[i, j] = required is None or bool(compatible(dets[track].label, required))
+            if pin.get(entity, track) != track or (track in pinned_tracks
+                                                  and pin.get(entity) != track):
+                allowed[i, j] = False
             if allowed[i, j]:
                 value = 1.0 if appearance_similarity is None else appearance_similarity(
                     dets[track], entity)

@@ -216,3 +216,18 @@ def test_oracle_observes_the_track_that_rho_grounds():
     obs = build_observation(layout, poses, Pose(position=(1.0, 0.0, 0.0)), {"?p": "pallet1"},
                             grounding=grounding)
     np.testing.assert_allclose(obs[:3], [8.8, 0.3, 0.0], atol=1e-12)  # pallet1 is trk_1
+
+
+def test_pinned_entities_keep_their_own_tracks():
+    # two empty places share a label and no atom tells them apart: the map names them
+    detections = {"zone_a": ("place", Pose(position=(0.0, 0.0, 0.0))),
+                  "zone_b": ("place", Pose(position=(9.0, 0.0, 0.0)))}
+    entities = {"zone_a": "place", "zone_b": "place"}
+    free = ground_entities(detections, entities, frozenset(), {})
+    assert free.ambiguous
+    pinned = ground_entities(detections, entities, frozenset(), {},
+                             pinned={"zone_a": "zone_a", "zone_b": "zone_b"})
+    assert pinned.mapping == {"zone_a": "zone_a", "zone_b": "zone_b"}
+    assert not pinned.ambiguous
+    with pytest.raises(GroundingError, match="pinned tracks"):
+        ground_entities(detections, entities, frozenset(), {}, pinned={"zone_a": "nope"})
