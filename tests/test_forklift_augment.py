@@ -1,35 +1,121 @@
-"""Augmentation: projected load/unload/navigate executed and recorded onto other entities."""
+"""Augmentation: projections onto other entities are executed, recorded and relabelled."""
 
 from __future__ import annotations
 
 import numpy as np
-from bop_forklift_adapt.augment import augment_demonstrations
+import pytest
+from bop_forklift_adapt.augment import augment_demonstrations, standing_pallets
 from bop_forklift_adapt.demonstrations import (
+    EpisodePlan,
     OperatorVariability,
-    jittered_scene,
-    random_start,
     record_episode,
+    start_pose_at,
+    yard_scene,
 )
+from bop_forklift_adapt.platform import ForkliftPlatform
 from bop_forklift_adapt.sim.simulator import ForkliftSimulator
+from bop_forklift_adapt.skill_io import scene_places
 from bop_forklift_adapt.world import default_scene
 
+from bop_core.data.demonstration import validate_demonstration
+from bop_core.errors import BopError, PlatformError
 
-def test_each_skill_is_projected_onto_the_other_entity_and_succeeds():
-    rng = np.random.default_rng(0)
+#: pallet_a at its site, pallet_b in zone_2; pallet_a goes to zone_1, the forklift starts
+#: in front of the empty site of pallet_b
+PLAN = EpisodePlan(arrangement={"pallet_a": "site_pallet_a", "pallet_b": "zone_2"},
+                   pallet="pallet_a", target="zone_1", start="site_pallet_b")
+
+
+@pytest.fixture(scope="module")
+def episode():
+    rng = np.random.default_rng(6)
     v = OperatorVariability()
-    sim = ForkliftSimulator(jittered_scene(default_scene(), rng, v))
-    sim.reset(seed=int(rng.integers(2**31)), start=random_start(rng, v))
-    demos = record_episode(sim, rng, 0, "pallet_a", "zone_1", v)
-    kept, dropped = augment_demonstrations(demos)
+    scene = yard_scene(default_scene(), PLAN.arrangement, rng, v)
+    sim = ForkliftSimulator(scene)
+    sim.reset(seed=1, start=start_pose_at(scene_places(scene)[PLAN.start], rng, v,
+                                          sim.config.forks))
+    demos = record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
+    return {d.id: d for d in demos}
+
+
+@pytest.fixture(scope="module")
+def platform():
+    return ForkliftPlatform(perception_enabled=False)
+
+
+def check_like_source(new, source):
+    validate_demonstration(new)
+    assert set(new.observations) == set(source.observations)
+    assert new.metadata["entity_labels"] == source.metadata["entity_labels"]
+    assert new.metadata["action_names"] == source.metadata["action_names"]
+    assert new.metadata["augmented_from"] == source.id
+    for channel in ("ee_pose", "pose.pallet_b", "pose.zone_2"):
+        rows = new.observations[channel]
+        assert rows.shape == (len(new.actions), 7)
+        np.testing.assert_allclose(np.linalg.norm(rows[:, 3:], axis=1), 1.0, atol=1e-9)
+
+
+def test_load_is_projected_onto_the_other_pallet_and_its_place(episode, platform):
+    load = episode["load_pallet_e000"]
+    assert load.metadata["entities"] == ["pallet_a", "site_pallet_a"]
+    for source, target in (("pallet_a", "pallet_b"), ("site_pallet_a", "zone_2")):
+        new = platform.project(load, source, target)
+        check_like_source(new, load)
+        assert new.metadata["entities"] == ["pallet_b", "zone_2"]
+        assert new.metadata["entity_substitution"] == {"pallet_a": "pallet_b",
+                                                       "site_pallet_a": "zone_2"}
+        assert new.metadata["outcome"]["strong"], new.metadata["outcome"]["reasons"]
+        assert "(loaded_pallet pallet_b)" in new.end.ground_truth["state"]
+        assert "(at pallet_a site_pallet_a)" in new.end.ground_truth["state"]
+        # a new trajectory at the other pallet, not a copy
+        tip = new.observations["ee_pose"][-1, :2]
+        assert np.linalg.norm(tip - load.observations["ee_pose"][-1, :2]) > 5.0
+
+
+def test_unload_is_projected_onto_free_places_only(episode, platform):
+    unload = episode["unload_pallet_e000"]
+    assert unload.metadata["entities"] == ["pallet_a", "zone_1"]
+    new = platform.project(unload, "zone_1", "site_pallet_b")
+    check_like_source(new, unload)
+    assert new.metadata["entities"] == ["pallet_a", "site_pallet_b"]
+    assert new.metadata["outcome"]["strong"], new.metadata["outcome"]["reasons"]
+    assert "(at pallet_a site_pallet_b)" in new.end.ground_truth["state"]
+    with pytest.raises(PlatformError, match="already stands"):
+        platform.project(unload, "zone_1", "zone_2")  # pallet_b stands there
+    with pytest.raises(PlatformError, match="places only"):
+        platform.project(unload, "pallet_a", "pallet_b")
+
+
+def test_navigation_is_projected_at_its_target_and_at_its_source(episode, platform):
+    nav = episode["navigate_e000a"]
+    assert nav.metadata["entities"] == ["site_pallet_a", "site_pallet_b"]
+    to_zone = platform.project(nav, "site_pallet_a", "zone_2")
+    check_like_source(to_zone, nav)
+    assert to_zone.metadata["entities"] == ["zone_2", "site_pallet_b"]
+    assert "(forklift_at zone_2)" in to_zone.end.ground_truth["state"]
+    from_zone = platform.project(nav, "site_pallet_b", "zone_1")
+    assert from_zone.metadata["entities"] == ["site_pallet_a", "zone_1"]
+    assert "(forklift_at zone_1)" in from_zone.start.ground_truth["state"]
+    assert "(forklift_at site_pallet_a)" in from_zone.end.ground_truth["state"]
+    assert from_zone.id != to_zone.id
+
+
+def test_impossible_projections_are_refused(episode, platform):
+    load = episode["load_pallet_e000"]
+    assert standing_pallets(load) == {"site_pallet_a": "pallet_a", "zone_2": "pallet_b"}
+    with pytest.raises(PlatformError, match="no pallet stands"):
+        platform.project(load, "site_pallet_a", "zone_1")
+    with pytest.raises(PlatformError, match="cannot project pallet"):
+        platform.project(load, "pallet_a", "zone_1")
+    with pytest.raises(PlatformError, match="none of them"):
+        platform.project(load, "zone_2", "zone_1")
+    loaded_nav = episode["navigate_e000b"]
+    with pytest.raises(BopError, match="cannot start at 'zone_2'"):
+        platform.project(loaded_nav, "site_pallet_a", "zone_2")
+
+
+def test_augment_demonstrations_tries_every_entity_of_the_kind(episode):
+    load = episode["load_pallet_e000"]
+    kept, dropped = augment_demonstrations([load])
     assert dropped == []
-    by_id = {d.id: d for d in kept}
-    load = by_id["load_pallet_e000+pallet_b"]
-    assert "(loaded_pallet pallet_b)" in load.end.ground_truth["state"]
-    assert load.metadata["outcome"]["strong"] and load.metadata["augmented_from"] == \
-        "load_pallet_e000"
-    unload = by_id["unload_pallet_e000+zone_2"]
-    assert "(at pallet_a zone_2)" in unload.end.ground_truth["state"]
-    nav = by_id["navigate_e000a+site_pallet_b"]
-    assert "(forklift_at site_pallet_b)" in nav.end.ground_truth["state"]
-    # the projection is a different trajectory, not a copy of the source
-    assert not np.allclose(nav.observations["fork_tip"][-1], demos[0].observations["fork_tip"][-1])
+    assert [d.id for d in kept] == ["load_pallet_e000+pallet_b"]

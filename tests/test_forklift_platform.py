@@ -1,13 +1,21 @@
-"""ForkliftPlatform: protocol, registration, perception through the iSAM2 map, true state."""
+"""ForkliftPlatform: protocol, registration, perception through the iSAM2 map, true state,
+and what the executor needs (ee_pose, world-frame pallets and places, limits, relations)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from bop_forklift_adapt.platform import ForkliftPlatform, MappedPalletPerception, symbolic_state
+from bop_forklift_adapt.platform import (
+    ForkliftExecutionPlatform,
+    ForkliftPlatform,
+    MappedPalletPerception,
+    symbolic_state,
+)
 from bop_forklift_adapt.sim.simulator import ForkliftSimulator
 
 from bop_core.errors import PerceptionError, PlatformError
+from bop_core.grounding import ground_entities
+from bop_core.planning.model import Atom
 from bop_core.plugins import list_backends, load_backend
 from bop_core.protocols import Platform, missing_members
 
@@ -66,3 +74,74 @@ def test_symbolic_state_follows_the_pallets():
     state = symbolic_state(sim)
     assert "(at pallet_a zone_1)" in state and "(misplaced pallet_b)" in state
     assert not any(a.startswith("(forklift_at") for a in state)
+
+
+def test_ee_pose_is_the_estimated_fork_tip_or_the_truth_without_perception():
+    for perception in (True, False):
+        platform = ForkliftPlatform(start=(4.0, 3.0, 0.0), perception_enabled=perception)
+        platform.reset(seed=3)
+        for _ in range(10):
+            platform.apply(np.array([0.05, 0.0, 0.0, 0.02, 0.0]))
+        ee = platform.observe()["ee_pose"]
+        truth = platform.simulator.fork_tip_matrix()
+        assert ee.shape == (7,) and np.linalg.norm(ee[3:]) == pytest.approx(1.0)
+        error = np.linalg.norm(ee[:3] - truth[:3, 3])
+        if perception:
+            assert 0.0 < error < 0.1, "the iSAM2 estimate, close to the truth"
+        else:
+            assert error < 1e-9
+        low, high = platform.action_limits()
+        assert low.shape == high.shape == (5,) and (low < 0).all() and (high > 0).all()
+
+
+def test_evaluate_state_gives_the_true_atoms():
+    platform = ForkliftPlatform(start=(6.0, 3.0, 0.0), perception_enabled=False)
+    platform.reset(seed=0)
+    state = platform.evaluate_state()
+    assert isinstance(state, frozenset) and all(isinstance(a, Atom) for a in state)
+    assert state == {Atom("forklift_at", ("site_pallet_a",)),
+                     Atom("at", ("pallet_a", "site_pallet_a")),
+                     Atom("at", ("pallet_b", "site_pallet_b"))}
+    assert {str(a) for a in state} == set(symbolic_state(platform.simulator))
+
+
+def test_execution_perception_reports_pallets_and_places_in_the_world():
+    platform = ForkliftExecutionPlatform(start=(6.0, 3.0, 0.0))
+    assert missing_members(platform, Platform) == []
+    platform.reset(seed=4)
+    platform.settle(4)
+    estimates = platform.perception.observe()
+    assert {e.frame for e in estimates} == {"world"}
+    places = {e.track_id: e for e in estimates if e.label == "place"}
+    assert set(places) == {"site_pallet_a", "site_pallet_b", "zone_1", "zone_2",
+                           "truck_slot0", "truck_slot1"}
+    assert places["truck_slot0"].pose.position[2] == pytest.approx(1.7)
+    pallets = [e for e in estimates if e.label == "pallet"]
+    assert len(pallets) == 1, "only pallet_a is in view of the camera"
+    truth = platform.simulator.truth().pallets["pallet_a"].pose
+    assert np.linalg.norm(pallets[0].pose.translation - truth.translation) < 0.1
+    assert pallets[0].track_id.startswith("pallet_")  # the mapper's landmark id
+    # perception off: the truth, every pallet
+    blind = ForkliftExecutionPlatform(start=(6.0, 3.0, 0.0), perception_enabled=False)
+    blind.reset(seed=4)
+    assert len([e for e in blind.perception.observe() if e.label == "pallet"]) == 2
+    platform.stop()
+    assert platform.stopped and platform.stop_calls == 1
+
+
+def test_relations_ground_the_pallet_and_the_place_the_forklift_is_at():
+    platform = ForkliftExecutionPlatform(start=(6.0, 3.0, 0.0), perception_enabled=False)
+    platform.reset(seed=0)
+    relations = platform.relation_evaluators()
+    poses = {e.track_id: e.pose for e in platform.perception.observe()}
+    assert relations["at"](poses["true_0"], poses["site_pallet_a"]) == 1.0
+    assert relations["at"](poses["true_0"], poses["zone_1"]) == 0.0
+    assert relations["forklift_at"](poses["site_pallet_a"]) == 1.0
+    assert relations["forklift_at"](poses["site_pallet_b"]) == 0.0
+    assert relations["loaded_pallet"](poses["true_0"]) == 0.0
+    state = platform.evaluate_state()
+    grounding = ground_entities(platform.perception.observe(),
+                                {"pallet_a": "pallet", "site_pallet_a": "place"}, state,
+                                relations, allow_extra_detections=True)
+    assert grounding.mapping == {"true_0": "pallet_a", "site_pallet_a": "site_pallet_a"}
+    assert not grounding.ambiguous

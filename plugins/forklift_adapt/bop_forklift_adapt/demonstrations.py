@@ -2,15 +2,24 @@
 
 The operator is the platform's own controllers plus operator-like variability: per
 episode the classical controller's distances and speeds are drawn around their defaults
-(:class:`OperatorVariability`), the vehicle starts from a random pose in the yard, the
-pallets stand slightly off their nominal poses, and the operator ends each navigation a
-little off the nominal approach pose. One episode demonstrates the three skills of the
-vocabulary in order::
+(:class:`OperatorVariability`), the pallets stand slightly off their places, and the
+operator ends each navigation a little off the nominal approach pose. One episode
+demonstrates the three skills of the vocabulary::
 
-    navigate (start -> pallet approach)  load_pallet  navigate (-> drop-off approach)
-    unload_pallet
+    navigate (start place -> the pallet's place)  load_pallet
+    navigate (-> a free target place)  unload_pallet
 
-Every skill is recorded at the control-reference level by a :class:`SkillRecorder`.
+Yard states (:func:`record_demonstrations`). Each episode follows a plan
+(:func:`episode_plans`, a seeded stream of its own): an arrangement of the yard
+(:func:`yard_arrangements`: every pallet stands at its own site or at a free storage
+zone, at most one pallet per place), a pallet to move and a free target place (a zone or
+a free site); the forklift starts *at* another place: the fork tip around that
+place's approach pose (:func:`start_pose_at`), so every start state has
+``(forklift_at <place>)``. ``randomize_yard=False`` gives the fixed episodes of earlier
+versions (pallets at their sites, pallet ``k mod P`` to target ``k mod T``). The sites
+are pinned as storage locations of the episode scene (:func:`yard_scene`,
+:func:`~bop_forklift_adapt.skill_io.with_site_locations`), so the places stay where they
+are while pallets move.
 
 Recording. A :class:`SkillRecorder` is attached to whatever drives the simulator (the
 classical controller's ``record`` callback, navigation's ``on_period``) and is called once
@@ -20,6 +29,10 @@ observation taken *before* it, so ``observations[name][t]`` is what the policy s
 it chose ``actions[t]``. Observation channels (world frame ``W``, metres / radians, truth
 of the simulator):
 
+- ``ee_pose`` (T, 7): ``T_W_F`` of the fork-tip frame as ``x, y, z`` and quaternion
+  ``qx, qy, qz, qw`` (yaw and mast tilt), the training layout's end effector;
+- ``pose.<entity>`` (T, 7): every pallet frame ``P`` and every place (constant), same
+  layout (:mod:`bop_forklift_adapt.skill_io`);
 - ``fork_tip`` (T, 4): ``(x, y, theta, z)`` of the fork-tip frame ``F``;
 - ``vehicle`` (T, 4): rear-axle ``(x, y, theta)`` and articulation ``gamma``;
 - ``forks`` (T, 3): side shift (m), lift (m), tilt (rad);
@@ -29,12 +42,18 @@ Snapshots at both skill boundaries carry the true task-level state
 (:func:`~bop_forklift_adapt.platform.symbolic_state`) as ``ground_truth["state"]``;
 ``frames`` are 10 top-view images sampled uniformly over the clip;
 ``Demonstration.ground_truth["skill"]`` is the skill's vocabulary name. ``metadata`` holds
-the scene at the skill start, the entity the skill acted on and the phase starts.
+the scene at the episode start, ``entities`` (the entities the skill acted on, in the
+order of :data:`~bop_forklift_adapt.skill_io.ENTITY_ORDER`: navigate ``[target place,
+source place]``, load_pallet ``[pallet, place]``, unload_pallet ``[pallet, place]``),
+``entity_labels`` (``"pallet"`` / ``"place"`` for every entity of the scene),
+``action_names`` and the phase starts.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -47,9 +66,20 @@ from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController, 
 from bop_forklift_adapt.control.reference import REFERENCE_NAMES, REFERENCE_UNITS
 from bop_forklift_adapt.navigation.navigator import navigate
 from bop_forklift_adapt.platform import symbolic_state
-from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
-from bop_forklift_adapt.sim.planar import Planar, compose, planar_of_matrix
+from bop_forklift_adapt.sim.actuators import ForkParams, fork_tip_matrix, vehicle_pose_for_tip
+from bop_forklift_adapt.sim.planar import Planar, compose
 from bop_forklift_adapt.sim.simulator import ForkliftSimulator, SimulatorConfig
+from bop_forklift_adapt.skill_io import (
+    EE_CHANNEL,
+    entity_labels,
+    place_matrices,
+    pose_channel,
+    pose_row,
+    pose_rows,
+    scene_places,
+    site_id,
+    with_site_locations,
+)
 from bop_forklift_adapt.world import PalletSpec, PlanarPose, SceneSpec, default_scene
 
 #: The skill vocabulary of the forklift experiments (paper 5.2.1).
@@ -58,6 +88,8 @@ SKILLS = ("navigate", "load_pallet", "unload_pallet")
 DOMAIN_HINT = HINTS
 #: Frames sampled uniformly over a skill for the annotator.
 FRAMES_PER_SKILL = 10
+#: Second seed word of the random stream that draws the episode plans.
+PLAN_STREAM = 1
 
 
 def vocabulary() -> SkillVocabulary:
@@ -66,13 +98,16 @@ def vocabulary() -> SkillVocabulary:
 
 
 def pallet_channel(pallet_id: str) -> str:
-    """Observation channel name of a pallet's pose."""
+    """Observation channel name of a pallet's planar pose ``(x, y, theta, z)``."""
     return f"pallet.{pallet_id}"
 
 
 class SkillRecorder:
     """Collects one skill's periods (module docstring); ``frame_every`` periods between
-    stored candidate images (the 10 frames are drawn from them at the end)."""
+    stored candidate images (the 10 frames are drawn from them at the end).
+
+    Poses are kept as (4, 4) matrices while recording and turned into ``(T, 7)`` rows in
+    one batch by :meth:`finish` (recording costs well under a millisecond per period)."""
 
     def __init__(self, simulator: ForkliftSimulator, skill: str, frame_every: int = 4):
         self.sim = simulator
@@ -81,23 +116,30 @@ class SkillRecorder:
         self.times: list[float] = []
         self.actions: list[np.ndarray] = []
         self.channels: dict[str, list[np.ndarray]] = {}
+        self.matrices: dict[str, list[np.ndarray]] = {}
         self.phases: list[tuple[str, int]] = []
+        self._places = {name: pose_row(m) for name, m in place_matrices(simulator.scene).items()}
         self._images: list[np.ndarray] = [simulator.snapshot()]
         self._pending = self._capture()
         self.start = Snapshot(image=self._images[0], time=simulator.time,
                               ground_truth={"state": symbolic_state(simulator)},
                               metadata={"truth": simulator.describe()})
 
-    def _capture(self) -> dict[str, np.ndarray]:
-        truth = self.sim.truth()
-        v = truth.vehicle
-        values = {"fork_tip": np.array(truth.fork_tip),
+    def _capture(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        sim = self.sim
+        v, forks = sim.state, sim.forks.state
+        tip = fork_tip_matrix(v.pose, forks, sim.config.forks)
+        values = {"fork_tip": np.array([tip[0, 3], tip[1, 3], math.atan2(tip[1, 0], tip[0, 0]),
+                                        tip[2, 3]]),
                   "vehicle": np.array([v.x, v.y, v.theta, v.gamma]),
-                  "forks": np.array([truth.forks.shift, truth.forks.lift, truth.forks.tilt])}
-        for body in self.sim.pallets:
-            x, y, theta = planar_of_matrix(body.pose)
-            values[pallet_channel(body.id)] = np.array([x, y, theta, body.pose[2, 3]])
-        return values
+                  "forks": np.array([forks.shift, forks.lift, forks.tilt])}
+        matrices = {EE_CHANNEL: tip}
+        for body in sim.pallets:
+            pose = body.pose
+            values[pallet_channel(body.id)] = np.array(
+                [pose[0, 3], pose[1, 3], math.atan2(pose[1, 0], pose[0, 0]), pose[2, 3]])
+            matrices[pose_channel(body.id)] = pose.copy()
+        return values, matrices
 
     def record(self, reference: np.ndarray, phase: str = "") -> None:
         """One applied control period: ``reference`` (5,) and the phase it belonged to."""
@@ -105,8 +147,11 @@ class SkillRecorder:
             self.phases.append((phase, len(self.actions)))
         self.times.append(self.sim.time - self.sim.config.control_period)
         self.actions.append(np.asarray(reference, dtype=float).copy())
-        for name, value in self._pending.items():
+        values, matrices = self._pending
+        for name, value in values.items():
             self.channels.setdefault(name, []).append(value)
+        for name, matrix in matrices.items():
+            self.matrices.setdefault(name, []).append(matrix)
         self._pending = self._capture()
         if len(self.actions) % self.frame_every == 0:
             self._images.append(self.sim.snapshot())
@@ -115,11 +160,30 @@ class SkillRecorder:
         """``on_period`` callback of :func:`~bop_forklift_adapt.navigation.navigator.navigate`."""
         self.record(reference, "navigate")
 
+    def observations(self) -> dict[str, np.ndarray]:
+        """The recorded channels as arrays (module docstring)."""
+        out = {k: np.array(v) for k, v in self.channels.items()}
+        out.update({k: pose_rows(np.array(v)) for k, v in self.matrices.items()})
+        steps = len(self.actions)
+        out.update({pose_channel(name): np.tile(row, (steps, 1))
+                    for name, row in self._places.items()})
+        return out
+
     def finish(self, demo_id: str, metadata: dict, ground_truth: dict) -> Demonstration:
-        """The recorded skill as a demonstration (times relative to its start)."""
+        """The recorded skill as a demonstration (times relative to its start).
+
+        ``metadata`` must hold ``entities`` (entity names of the scene, module docstring);
+        ``entity_labels`` and the recording conventions are added here."""
         if not self.actions:
             raise DemonstrationError(f"skill {self.skill!r} ({demo_id}) recorded no control "
                                      "periods; the controller did not move")
+        labels = entity_labels(self.sim.scene)
+        entities = metadata.get("entities")
+        if not isinstance(entities, list) or not entities or \
+                any(e not in labels for e in entities):
+            raise DemonstrationError(f"skill {self.skill!r}: metadata['entities'] "
+                                     f"must list entities of the scene {sorted(labels)}; got "
+                                     f"{entities!r}", demo_id)
         self._images.append(self.sim.snapshot())
         picks = np.linspace(0, len(self._images) - 1, FRAMES_PER_SKILL).round().astype(int)
         times = np.array(self.times) - self.times[0]
@@ -129,12 +193,14 @@ class SkillRecorder:
         meta = {"action_names": list(REFERENCE_NAMES), "units": list(REFERENCE_UNITS),
                 "platform": "forklift-adapt",
                 "frames": {"actions": "fork-tip frame F at the period start",
-                           "observations": "world W"},
-                "phases": [list(p) for p in self.phases], **metadata}
+                           "observations": "world W",
+                           EE_CHANNEL: "fork-tip frame F in W: x y z (m), qx qy qz qw"},
+                "phases": [list(p) for p in self.phases], **metadata,
+                "entity_labels": labels}
         return Demonstration(
             id=demo_id, times=times, actions=np.array(self.actions),
-            observations={k: np.array(v) for k, v in self.channels.items()},
-            start=self.start, end=end, frames=[self._images[i] for i in picks],
+            observations=self.observations(), start=self.start, end=end,
+            frames=[self._images[i] for i in picks],
             metadata=meta, ground_truth={"skill": self.skill, **ground_truth})
 
 
@@ -142,9 +208,12 @@ class OperatorVariability(BaseModel):
     """How much one operator episode differs from the nominal controller.
 
     Uniform ranges (low, high) for the classical controller's ``standoff``, ``insertion``,
-    ``retreat`` (m) and speeds (m/s); Gaussian standard deviations for the pallets' start
-    pose (m, rad) and the navigation end pose (m, rad); ``start_box`` the rectangle
-    ``(x_min, y_min, x_max, y_max)`` (m) and heading range (rad) of random starts.
+    ``retreat`` (m) and speeds (m/s); Gaussian standard deviations for the pallets' pose
+    on their place (m, rad) and the navigation end pose (m, rad). An episode starts with
+    the fork tip ``standoff`` in front of a place, moved by up to ``start_offset`` (m,
+    uniform, along and across) and ``start_heading_offset`` (rad). ``start_box`` /
+    ``start_heading`` are the rectangle ``(x_min, y_min, x_max, y_max)`` (m) and heading
+    range (rad) of :func:`random_start` (anywhere in the yard, no place).
     """
 
     model_config = ConfigDict(frozen=True)
@@ -157,6 +226,8 @@ class OperatorVariability(BaseModel):
     pallet_heading_std: float = Field(default=math.radians(2.0), ge=0)
     stop_position_std: float = Field(default=0.06, ge=0)
     stop_heading_std: float = Field(default=math.radians(2.0), ge=0)
+    start_offset: float = Field(default=0.3, ge=0, le=1.0)
+    start_heading_offset: float = Field(default=math.radians(5.0), ge=0, le=math.radians(30))
     start_box: tuple[float, float, float, float] = (1.0, -1.5, 3.0, 1.5)
     start_heading: float = Field(default=math.radians(15.0), ge=0)
     arrival_tolerance: tuple[float, float] = (0.25, math.radians(7.0))
@@ -174,19 +245,81 @@ def operator_params(rng: np.random.Generator, variability: OperatorVariability
                            insert_speed=rng.uniform(*v.insert_speed))
 
 
+def _jittered(pose: PlanarPose, rng: np.random.Generator,
+              variability: OperatorVariability) -> PlanarPose:
+    v = variability
+    return PlanarPose(x=pose.x + rng.normal(0.0, v.pallet_position_std),
+                      y=pose.y + rng.normal(0.0, v.pallet_position_std),
+                      theta=pose.theta + rng.normal(0.0, v.pallet_heading_std))
+
+
 def jittered_scene(scene: SceneSpec, rng: np.random.Generator,
                    variability: OperatorVariability) -> SceneSpec:
-    """``scene`` with each pallet moved by the operator model's pallet jitter."""
-    v = variability
-    pallets = tuple(PalletSpec(**{**p.model_dump(), "pose": PlanarPose(
-        x=p.pose.x + rng.normal(0.0, v.pallet_position_std),
-        y=p.pose.y + rng.normal(0.0, v.pallet_position_std),
-        theta=p.pose.theta + rng.normal(0.0, v.pallet_heading_std))}) for p in scene.pallets)
+    """``scene`` with each pallet moved by the operator model's pallet jitter (the sites
+    move with them unless the scene pins them as locations)."""
+    pallets = tuple(PalletSpec(**{**p.model_dump(), "pose": _jittered(p.pose, rng, variability)})
+                    for p in scene.pallets)
     return scene.model_copy(update={"pallets": pallets})
 
 
+def ground_places(scene: SceneSpec) -> list[str]:
+    """The sites and storage locations of ``scene`` (where pallets stand on the ground)."""
+    slots = _truck_slots(scene)
+    return [name for name in scene_places(with_site_locations(scene)) if name not in slots]
+
+
+def _truck_slots(scene: SceneSpec) -> set[str]:
+    return {slot for truck in scene.trucks for slot in truck.slot_ids()}
+
+
+def _zones(scene: SceneSpec) -> list[str]:
+    sites = {site_id(p.id) for p in scene.pallets}
+    return [loc.id for loc in scene.locations if loc.id not in sites]
+
+
+def yard_arrangements(scene: SceneSpec) -> list[dict[str, str]]:
+    """Every arrangement ``pallet -> place`` with each pallet at its own site or at a
+    storage zone and at most one pallet per place (sorted, so a seeded draw is stable)."""
+    zones = _zones(scene)
+    options = [[site_id(p.id), *zones] for p in scene.pallets]
+    ids = [p.id for p in scene.pallets]
+    return [dict(zip(ids, combo, strict=True)) for combo in itertools.product(*options)
+            if len(set(combo)) == len(combo)]
+
+
+def yard_scene(scene: SceneSpec, arrangement: dict[str, str], rng: np.random.Generator,
+               variability: OperatorVariability) -> SceneSpec:
+    """The episode scene: the sites of ``scene`` pinned as storage locations
+    (:func:`~bop_forklift_adapt.skill_io.with_site_locations`) and each pallet standing at
+    its place in ``arrangement`` (default its site) with the operator model's jitter."""
+    pinned = with_site_locations(scene)
+    places = scene_places(pinned)
+    slots = _truck_slots(scene)
+    pallets = []
+    for spec in pinned.pallets:
+        place = arrangement.get(spec.id, site_id(spec.id))
+        if place not in places or place in slots:
+            raise DemonstrationError(f"arrangement puts pallet {spec.id!r} at {place!r}, which "
+                                     f"is not a ground place of the scene "
+                                     f"{sorted(set(places) - slots)}")
+        pallets.append(PalletSpec(**{**spec.model_dump(), "support": "ground",
+                                     "pose": _jittered(places[place], rng, variability)}))
+    return pinned.model_copy(update={"pallets": tuple(pallets)})
+
+
+def start_pose_at(place: PlanarPose, rng: np.random.Generator,
+                  variability: OperatorVariability, forks: ForkParams) -> Planar:
+    """A rear-axle start pose with the fork tip around the approach pose of ``place``
+    (a standoff in front of its entry face, facing it; :class:`OperatorVariability`)."""
+    v = variability
+    offset = (-rng.uniform(*v.standoff) + rng.uniform(-v.start_offset, v.start_offset),
+              rng.uniform(-v.start_offset, v.start_offset),
+              rng.uniform(-v.start_heading_offset, v.start_heading_offset))
+    return vehicle_pose_for_tip(compose(place.tuple, offset), forks)
+
+
 def random_start(rng: np.random.Generator, variability: OperatorVariability) -> Planar:
-    """A rear-axle start pose drawn uniformly in the start box."""
+    """A rear-axle start pose drawn uniformly in the start box (not at a place)."""
     x0, y0, x1, y1 = variability.start_box
     return (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)),
             float(rng.uniform(-variability.start_heading, variability.start_heading)))
@@ -203,18 +336,33 @@ def _scene_metadata(sim: ForkliftSimulator) -> dict:
             "simulator_config": sim.config.model_dump(mode="json")}
 
 
+def _state_facts(state: tuple[str, ...]) -> tuple[str | None, dict[str, str]]:
+    """``(place of forklift_at or None, pallet -> place of its at atom)`` of a state."""
+    at_place = None
+    pallets: dict[str, str] = {}
+    for text in state:
+        parts = text.strip("()").split()
+        if parts[0] == "forklift_at":
+            at_place = parts[1]
+        elif parts[0] == "at":
+            pallets[parts[1]] = parts[2]
+    return at_place, pallets
+
+
 def _operator_navigate(sim: ForkliftSimulator, tip_goal: Planar, lift: float,
                        ignore: tuple[str, ...], rng: np.random.Generator,
                        variability: OperatorVariability, demo_id: str,
-                       place: str) -> Demonstration:
-    """One navigate demonstration: drive so the fork tip ends near ``tip_goal``."""
+                       place: str, source: str) -> Demonstration:
+    """One navigate demonstration from place ``source``: drive so the fork tip ends near
+    ``tip_goal`` in front of place ``place``."""
     goal_tip = (tip_goal[0] + rng.normal(0.0, variability.stop_position_std),
                 tip_goal[1] + rng.normal(0.0, variability.stop_position_std),
                 tip_goal[2] + rng.normal(0.0, variability.stop_heading_std))
     goal = vehicle_pose_for_tip(goal_tip, sim.config.forks)
     recorder = SkillRecorder(sim, "navigate")
     start_vehicle = sim.truth().vehicle.pose
-    meta = {**_scene_metadata(sim), "place": place, "place_pose": list(tip_goal),
+    meta = {**_scene_metadata(sim), "place": place, "source_place": source,
+            "entities": [place, source], "place_pose": list(tip_goal),
             "lift": lift, "start_vehicle": list(start_vehicle), "goal_vehicle": list(goal),
             "carried": [b.id for b in sim.pallets if b.carried]}
     result = navigate(sim, goal, ignore=ignore, lift=lift,
@@ -231,19 +379,45 @@ def record_episode(sim: ForkliftSimulator, rng: np.random.Generator, episode: in
                    variability: OperatorVariability | None = None) -> list[Demonstration]:
     """One operator episode on a reset ``sim``: four demonstrations (module docstring).
 
-    Raises :class:`ControlError` when a controller fails (the caller may skip the episode).
+    The forklift must start at a place other than the pallet's (``(forklift_at ...)`` in
+    the start state), the pallet must stand at a place and ``target_id`` must be a free
+    place of the scene (a site only when the scene pins sites as locations, e.g. from
+    :func:`yard_scene`); otherwise :class:`DemonstrationError`. Raises
+    :class:`ControlError` when a controller fails (the caller may skip the episode).
     """
     v = variability or OperatorVariability()
+    start_place, standing = _state_facts(symbolic_state(sim))
+    if start_place is None:
+        raise DemonstrationError(f"episode {episode}: the forklift starts at no place; start "
+                                 "it in front of one (start_pose_at)")
+    if pallet_id not in standing:
+        raise DemonstrationError(f"episode {episode}: pallet {pallet_id!r} stands at no place "
+                                 f"(places taken: {standing})")
+    pallet_place = standing[pallet_id]
+    if start_place == pallet_place:
+        raise DemonstrationError(f"episode {episode}: the forklift already starts at "
+                                 f"{pallet_place!r}, the place of {pallet_id!r}; start it "
+                                 "at another place")
+    drop_offs = {loc.id for loc in sim.scene.locations} | _truck_slots(sim.scene)
+    if target_id not in drop_offs or target_id in standing.values():
+        raise DemonstrationError(f"episode {episode}: target {target_id!r} must be a free "
+                                 f"drop-off place of {sorted(drop_offs)}; pallets stand at "
+                                 f"{standing}")
     params = operator_params(rng, v)
     controller = ClassicalLoadUnloadController(sim, params)
     spec = sim.scene.pallet(pallet_id)
     entry = spec.geometry.entry_height(sim.config.forks.tine_thickness)
     demos = []
     approach = compose(spec.pose.tuple, (-params.standoff, 0.0, 0.0))
-    demos.append(_operator_navigate(sim, approach, entry, (pallet_id,), rng, v,
-                                    f"navigate_e{episode:03d}a", f"site_{pallet_id}"))
+    # the pallet to load stays an obstacle: a path through it would push it off its place
+    demos.append(_operator_navigate(sim, approach, entry, (), rng, v,
+                                    f"navigate_e{episode:03d}a", pallet_place, start_place))
+    if _state_facts(symbolic_state(sim))[1].get(pallet_id) != pallet_place:
+        raise ControlError(f"episode {episode}: the navigation pushed {pallet_id} off "
+                           f"{pallet_place}")
     recorder = SkillRecorder(sim, "load_pallet")
     meta = {**_scene_metadata(sim), "pallet": pallet_id, "entity": pallet_id,
+            "place": pallet_place, "entities": [pallet_id, pallet_place],
             "operator": params.model_dump()}
     controller.record = recorder.record
     run = controller.load(pallet_id)
@@ -252,15 +426,20 @@ def record_episode(sim: ForkliftSimulator, rng: np.random.Generator, episode: in
                            f"{'; '.join(run.outcome.reasons)}")
     demos.append(recorder.finish(f"load_pallet_e{episode:03d}", meta,
                                  {"outcome": run.outcome.model_dump()}))
+    after_load, _ = _state_facts(symbolic_state(sim))
+    if after_load is None:
+        raise ControlError(f"episode {episode}: after loading {pallet_id} the forklift is at "
+                           "no place")
     target, support = sim.scene.target_pose(target_id)
     geometry = spec.geometry
     lift = max(sim.truth().forks.lift, support + params.drop_clearance +
                geometry.pocket_top - sim.config.forks.tine_thickness)
     demos.append(_operator_navigate(sim, unload_approach_tip(target, params), lift,
                                     (pallet_id,), rng, v, f"navigate_e{episode:03d}b",
-                                    target_id))
+                                    target_id, after_load))
     recorder = SkillRecorder(sim, "unload_pallet")
     meta = {**_scene_metadata(sim), "pallet": pallet_id, "entity": target_id,
+            "place": target_id, "entities": [pallet_id, target_id],
             "target_pose": list(target.tuple), "support_height": support,
             "operator": params.model_dump()}
     controller.record = recorder.record
@@ -273,49 +452,107 @@ def record_episode(sim: ForkliftSimulator, rng: np.random.Generator, episode: in
     return demos
 
 
+class EpisodePlan(BaseModel):
+    """What one operator episode does: the yard ``arrangement`` (pallet -> place), the
+    ``pallet`` moved, the ``target`` place and the ``start`` place of the forklift."""
+
+    model_config = ConfigDict(frozen=True)
+    arrangement: dict[str, str]
+    pallet: str
+    target: str
+    start: str
+
+
+def plan_episode(scene: SceneSpec, rng: np.random.Generator, episode: int,
+                 randomize_yard: bool = True, targets: tuple[str, ...] | None = None,
+                 start_places: tuple[str, ...] | None = None) -> EpisodePlan:
+    """Draw one episode (module docstring, "Yard states"). ``targets`` restricts the
+    target places (default: every zone and free site when randomized, the zones in turn
+    when fixed); ``start_places`` the start places (default: every ground place)."""
+    pallets = [p.id for p in scene.pallets]
+    places = ground_places(scene)
+    if randomize_yard:
+        options = []
+        for arrangement in yard_arrangements(scene):
+            taken = set(arrangement.values())
+            for pallet in pallets:
+                free = [t for t in (targets or places) if t not in taken]
+                if free:
+                    options.append((arrangement, pallet, sorted(free)))
+        if not options:
+            raise DemonstrationError(f"no yard arrangement leaves one of the targets "
+                                     f"{list(targets or places)} free")
+        arrangement, pallet, free = options[int(rng.integers(len(options)))]
+        target = free[int(rng.integers(len(free)))]
+    else:
+        drop_offs = targets or tuple(_zones(scene))
+        arrangement = {p: site_id(p) for p in pallets}
+        pallet = pallets[episode % len(pallets)]
+        target = drop_offs[episode % len(drop_offs)]
+    starts = [p for p in (start_places or places) if p != arrangement[pallet]]
+    if not starts:
+        raise DemonstrationError(f"no start place other than {arrangement[pallet]!r} among "
+                                 f"{list(start_places or places)}")
+    start = sorted(starts)[int(rng.integers(len(starts)))]
+    return EpisodePlan(arrangement=arrangement, pallet=pallet, target=target, start=start)
+
+
+def episode_plans(scene: SceneSpec, seed: int = 0, randomize_yard: bool = True,
+                  targets: tuple[str, ...] | None = None,
+                  start_places: tuple[str, ...] | None = None) -> Iterator[EpisodePlan]:
+    """The endless sequence of episode plans :func:`record_demonstrations` follows for
+    ``seed`` (their own random stream: a failed episode skips its plan, it does not
+    shift the later ones)."""
+    rng = np.random.default_rng([seed, PLAN_STREAM])
+    for episode in itertools.count():
+        yield plan_episode(scene, rng, episode, randomize_yard, targets, start_places)
+
+
 def record_demonstrations(per_skill: int, seed: int = 0, scene: SceneSpec | None = None,
                           targets: tuple[str, ...] | None = None,
                           variability: OperatorVariability | None = None,
                           config: SimulatorConfig | None = None,
-                          max_failures: int = 5) -> list[Demonstration]:
+                          max_failures: int = 5, randomize_yard: bool = True,
+                          start_places: tuple[str, ...] | None = None) -> list[Demonstration]:
     """``per_skill`` demonstrations of each of :data:`SKILLS` from operator episodes.
 
-    Episode ``k`` moves pallet ``k mod P`` to target ``k mod T`` (``targets`` default: the
-    ground storage locations, so in the default yard each pallet goes to the zone on its
-    side); each starts from a random pose with jittered pallets. An episode
-    whose controller fails is dropped (at most ``max_failures``, then
-    :class:`DemonstrationError`). Same seed, same demonstrations.
+    Episode ``k`` follows plan ``k`` of :func:`episode_plans` (randomized yard, or the
+    fixed episodes with ``randomize_yard=False``), is built by :func:`yard_scene` and
+    starts at a place (:func:`start_pose_at`); its demonstrations carry the plan as
+    ``metadata["episode_plan"]``. An episode whose controller fails is dropped (at most
+    ``max_failures``, then :class:`DemonstrationError`). Same seed, same demonstrations.
     """
     if per_skill < 1:
         raise DemonstrationError(f"per_skill must be at least 1, got {per_skill}")
     base = scene or default_scene()
-    drop_offs = targets or tuple(loc.id for loc in base.locations)
-    if not base.pallets or not drop_offs:
+    if not base.pallets or not (targets or _zones(base)):
         raise DemonstrationError("the scene needs at least one pallet and one drop-off "
                                  f"target; it has pallets {[p.id for p in base.pallets]} and "
-                                 f"targets {list(drop_offs)}")
+                                 f"zones {_zones(base)}")
     v = variability or OperatorVariability()
     rng = np.random.default_rng(seed)
     by_skill: dict[str, list[Demonstration]] = {s: [] for s in SKILLS}
     failures: list[str] = []
-    episode = 0
-    while min(len(d) for d in by_skill.values()) < per_skill:
-        pallet = base.pallets[episode % len(base.pallets)].id
-        target = drop_offs[episode % len(drop_offs)]
-        sim = ForkliftSimulator(jittered_scene(base, rng, v), config)
-        sim.reset(seed=int(rng.integers(2**31)), start=random_start(rng, v))
+    plans = episode_plans(base, seed, randomize_yard, targets, start_places)
+    for episode, plan in enumerate(plans):
+        if min(len(d) for d in by_skill.values()) >= per_skill:
+            break
+        episode_scene = yard_scene(base, plan.arrangement, rng, v)
+        sim = ForkliftSimulator(episode_scene, config)
+        start = start_pose_at(scene_places(episode_scene)[plan.start], rng, v,
+                              sim.config.forks)
+        sim.reset(seed=int(rng.integers(2**31)), start=start)
         try:
-            demos = record_episode(sim, rng, episode, pallet, target, v)
+            demos = record_episode(sim, rng, episode, plan.pallet, plan.target, v)
         except ControlError as exc:
             failures.append(str(exc))
             if len(failures) > max_failures:
                 raise DemonstrationError(f"{len(failures)} operator episodes failed; last: "
                                          f"{exc}") from exc
-            episode += 1
             continue
         for demo in demos:
+            demo.metadata["episode_plan"] = plan.model_dump()
             skill = demo.ground_truth["skill"]
             if len(by_skill[skill]) < per_skill:
                 by_skill[skill].append(demo)
-        episode += 1
     return [d for s in SKILLS for d in by_skill[s]]

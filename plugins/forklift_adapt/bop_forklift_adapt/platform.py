@@ -1,28 +1,46 @@
 """The forklift as a :class:`~bop_core.protocols.Platform`: simulator, perception, prior.
 
-- :class:`MappedPalletPerception` (the platform's Perception): every control period it
-  feeds the simulator's wheel odometry, RTK-GNSS fix and stereo pallet detections into the
-  iSAM2 :class:`~bop_forklift_adapt.localization.PalletMapper`, and reports each mapped
-  pallet as ``T_vehicle_pallet`` in the rear-axle vehicle frame ``base_link`` (x forward,
-  y left, z up, on the ground), with the mapper's landmark id as ``track_id``. Pallets
-  that left the camera's view stay reported (object permanence).
+- :class:`MappedPalletPerception`: every control period it feeds the simulator's wheel
+  odometry, RTK-GNSS fix and stereo pallet detections into the iSAM2
+  :class:`~bop_forklift_adapt.localization.PalletMapper`, and reports each mapped pallet
+  as ``T_vehicle_pallet`` in the rear-axle vehicle frame ``base_link`` (x forward, y left,
+  z up, on the ground), with the mapper's landmark id as ``track_id``. Pallets that left
+  the camera's view stay reported (object permanence).
+- :class:`YardPerception`: what the :class:`~bop_core.executor.Executor` grounds entities
+  on, every pose in the world frame ``"world"`` (:data:`~bop_forklift_adapt.skill_io.WORLD_FRAME`,
+  the executor's default ``world_frame``): the mapped pallets as ``T_world_pallet``
+  (label ``"pallet"``, the mapper's landmark ids as track ids; the simulator's truth,
+  track ids ``true_<k>``, when perception is off) and every place of the known site map
+  (label ``"place"``, the place name as track id, exact).
 - :class:`ForkliftPlatform`: ``reset`` / ``observe`` / ``apply`` / ``stop`` over a
   :class:`~bop_forklift_adapt.sim.simulator.ForkliftSimulator`, its control prior
-  (eqs. 8-11), the augmentation projection (:mod:`bop_forklift_adapt.augment`) and
-  :meth:`ForkliftPlatform.evaluate_state`, the true task-level state for execution checks.
+  (eqs. 8-11), the augmentation projection (:mod:`bop_forklift_adapt.augment`),
+  :meth:`~ForkliftPlatform.action_limits`, :meth:`~ForkliftPlatform.evaluate_state` (the
+  true task-level state, the executor's ``StateEvaluator``) and
+  :meth:`~ForkliftPlatform.relation_evaluators` for grounding. Its ``perception`` is the
+  :class:`MappedPalletPerception` (``base_link``).
+- :class:`ForkliftExecutionPlatform`: the same platform with :class:`YardPerception` as
+  ``perception``, ready for the executor.
+
+End-effector pose. ``observe()["ee_pose"]`` (7,) is the fork-tip frame ``F`` in the world
+(``x, y, z`` m, quaternion ``qx, qy, qz, qw``; yaw and mast tilt), the same frame the
+demonstrations record: with perception on it is the iSAM2 estimate of the rear-axle pose
+(its planar part) composed with the fork encoders; with perception off it is the truth.
 
 Task-level state (:func:`symbolic_state`): a sorted tuple of atoms as text over the
-*places* of the scene: every storage location, every truck slot and the start site of
-every pallet (``site_<pallet id>``). Atoms are ``(forklift_at <place>)`` when the fork tip
-is within ``at_radius_m`` of the place's entry face and heads toward it within
-``at_heading_rad``, ``(loaded_pallet <pallet>)`` while the forks carry it,
-``(at <pallet> <place>)`` when it rests within ``place_radius_m`` of the place's pallet
-frame, and ``(misplaced <pallet>)`` when it rests anywhere else.
+*places* of the scene (:func:`~bop_forklift_adapt.skill_io.scene_places`): every storage
+location, every truck slot and the site of every pallet (``site_<pallet id>``). Atoms are
+``(forklift_at <place>)`` when the fork tip is within ``at_radius_m`` of the place's
+entry face, less than 1.3 m past it, and heads toward it within ``at_heading_rad``,
+``(loaded_pallet <pallet>)`` while the forks carry it, ``(at <pallet> <place>)`` when it
+rests within ``place_radius_m`` of the place's pallet frame, and ``(misplaced <pallet>)``
+when it rests anywhere else.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -30,17 +48,28 @@ from pydantic import BaseModel, ConfigDict, Field
 from bop_core.data.demonstration import Demonstration
 from bop_core.errors import PerceptionError, PlatformError
 from bop_core.geometry import Pose, PoseEstimate
+from bop_core.planning.model import Atom
 from bop_forklift_adapt.control.prior import ForkliftControlPrior
+from bop_forklift_adapt.control.reference import REFERENCE_LIMITS
 from bop_forklift_adapt.localization.mapper import PalletMapper, PalletMapperConfig
 from bop_forklift_adapt.localization.measurements import (
     GnssFix,
     OdometryIncrement,
     PalletDetection,
 )
+from bop_forklift_adapt.sim.actuators import ForkState, fork_tip_matrix
 from bop_forklift_adapt.sim.detector import camera_matrix
 from bop_forklift_adapt.sim.planar import Planar, planar_of_matrix, pose_of_matrix, relative
 from bop_forklift_adapt.sim.simulator import ForkliftObservation, ForkliftSimulator
 from bop_forklift_adapt.sim.vehicle import VehicleState
+from bop_forklift_adapt.skill_io import (
+    PALLET_LABEL,
+    PLACE_LABEL,
+    WORLD_FRAME,
+    place_matrices,
+    pose_row,
+    scene_places,
+)
 from bop_forklift_adapt.world import PlanarPose, SceneSpec, heading_difference
 
 PLATFORM_NAME = "forklift-adapt"
@@ -56,20 +85,21 @@ class StateThresholds(BaseModel):
     place_radius_m: float = Field(default=0.5, gt=0)
 
 
-def scene_places(scene: SceneSpec) -> dict[str, PlanarPose]:
-    """Place id -> the pallet frame of a pallet standing there (world, ground plane)."""
-    places = {f"site_{p.id}": p.pose for p in scene.pallets}
-    places.update({loc.id: loc.pose for loc in scene.locations})
-    for truck in scene.trucks:
-        for index, slot in enumerate(truck.slot_ids()):
-            places[slot] = truck.slot_pose(index)
-    return places
-
-
 def nearest_place(places: dict[str, PlanarPose], x: float, y: float) -> tuple[str, float]:
     """The place whose pallet frame is closest to ``(x, y)`` and the distance (m)."""
     best = min(places, key=lambda k: math.hypot(places[k].x - x, places[k].y - y))
     return best, math.hypot(places[best].x - x, places[best].y - y)
+
+
+def tip_at_place(tip: Planar, place: Planar, thresholds: StateThresholds) -> float | None:
+    """Distance (m) of fork-tip pose ``tip`` from the place's pallet frame when the
+    forklift counts as at the place (module docstring), else None."""
+    in_face = relative(tip, place)  # fork tip in the place's pallet frame
+    distance = math.hypot(in_face[0], in_face[1])
+    if in_face[0] < 1.3 and distance <= thresholds.at_radius_m and \
+            abs(heading_difference(tip[2], place[2])) <= thresholds.at_heading_rad:
+        return distance
+    return None
 
 
 def forklift_place(simulator: ForkliftSimulator, places: dict[str, PlanarPose],
@@ -78,10 +108,8 @@ def forklift_place(simulator: ForkliftSimulator, places: dict[str, PlanarPose],
     tip = simulator.fork_tip()
     candidates = []
     for name, pose in places.items():
-        in_face = relative(tip[:3], pose.tuple)  # fork tip in the place's pallet frame
-        distance = math.hypot(in_face[0], in_face[1])
-        if in_face[0] < 1.3 and distance <= thresholds.at_radius_m and \
-                abs(heading_difference(tip[2], pose.theta)) <= thresholds.at_heading_rad:
+        distance = tip_at_place(tip[:3], pose.tuple, thresholds)
+        if distance is not None:
             candidates.append((distance, name))
     return min(candidates)[1] if candidates else None
 
@@ -104,6 +132,12 @@ def symbolic_state(simulator: ForkliftSimulator, thresholds: StateThresholds | N
         atoms.append(f"(at {body.id} {place})" if distance <= limits.place_radius_m
                      else f"(misplaced {body.id})")
     return tuple(sorted(atoms))
+
+
+def state_atoms(simulator: ForkliftSimulator, thresholds: StateThresholds | None = None
+                ) -> frozenset[Atom]:
+    """:func:`symbolic_state` as :class:`~bop_core.planning.model.Atom` records."""
+    return frozenset(Atom.parse(text) for text in symbolic_state(simulator, thresholds))
 
 
 def _planar_odometry_covariance(distance: float, turn: float) -> np.ndarray:
@@ -197,12 +231,17 @@ def _planar_matrix(pose: Planar) -> np.ndarray:
     return matrix
 
 
+RelationEvaluator = Callable[..., float]
+
+
 class ForkliftPlatform:
     """The simulated ADAPT forklift (module docstring).
 
     ``start`` is the rear-axle pose ``(x, y, theta)`` the vehicle is reset to (world);
-    ``perception_enabled=False`` skips the iSAM2 mapper (faster rollouts, ``perception``
-    then raises on ``observe``).
+    ``perception_enabled=False`` skips the iSAM2 mapper (faster rollouts; the
+    :class:`MappedPalletPerception` then raises on ``observe`` and ``ee_pose`` is the
+    truth). ``observe_images=False`` leaves the rendered top view out of :meth:`observe`
+    (about 3 ms per call).
     """
 
     name = PLATFORM_NAME
@@ -211,22 +250,28 @@ class ForkliftPlatform:
                  simulator: ForkliftSimulator | None = None,
                  mapper_config: PalletMapperConfig | None = None,
                  perception_enabled: bool = True,
-                 thresholds: StateThresholds | None = None):
+                 thresholds: StateThresholds | None = None, observe_images: bool = True):
         self.simulator = simulator or ForkliftSimulator(scene)
         self.start = start
-        self.perception = MappedPalletPerception(self.simulator, mapper_config)
+        self.pallet_perception = MappedPalletPerception(self.simulator, mapper_config)
+        self.perception: MappedPalletPerception | YardPerception = self.pallet_perception
         self.control_prior = ForkliftControlPrior(self.simulator)
         self.perception_enabled = perception_enabled
         self.thresholds = thresholds or StateThresholds()
+        self.observe_images = observe_images
+        self.stop_calls = 0
         self._ready = False
         self._stopped = False
 
-    def reset(self, seed: int | None = None, start: Planar | VehicleState | None = None
-              ) -> None:
-        """Reset the simulator (vehicle at ``start`` or the platform's start, forks down)."""
-        self.simulator.reset(seed=seed, start=start if start is not None else self.start)
+    def reset(self, seed: int | None = None, start: Planar | VehicleState | None = None,
+              forks: ForkState | None = None, scene: SceneSpec | None = None) -> None:
+        """Reset the simulator: the vehicle at ``start`` (rear axle, world; default the
+        platform's start), the forks at ``forks`` (default all zero), the pallets as in
+        ``scene`` (default the simulator's scene); the map restarts at the new pose."""
+        self.simulator.reset(seed=seed, start=start if start is not None else self.start,
+                             forks=forks, scene=scene)
         if self.perception_enabled:
-            self.perception.restart()
+            self.pallet_perception.restart()
         self._ready = True
         self._stopped = False
 
@@ -235,17 +280,39 @@ class ForkliftPlatform:
             raise PlatformError(f"ForkliftPlatform.{what}() before reset(); call "
                                 "platform.reset(seed) first")
 
+    def fork_tip_estimate(self) -> np.ndarray:
+        """``T_W_F`` (4, 4) as the robot knows it (module docstring, "End-effector pose")."""
+        self._require_ready("fork_tip_estimate")
+        if not self.perception_enabled:
+            return self.simulator.fork_tip_matrix()
+        return self._tip_from(self._vehicle_estimate())
+
+    def _vehicle_estimate(self) -> Planar:
+        """The iSAM2 rear-axle pose ``(x, y, theta)`` (its planar part)."""
+        return planar_of_matrix(self.pallet_perception.vehicle_pose().as_matrix())
+
+    def _tip_from(self, vehicle: Planar) -> np.ndarray:
+        """``T_W_F`` for a rear-axle pose and the fork encoders' readings."""
+        return fork_tip_matrix(vehicle, self.simulator.observe().forks,
+                               self.simulator.config.forks)
+
     def observe(self) -> dict[str, np.ndarray]:
         """Sensor channels (``time`` s, ``odometry`` (3,) m/rad, ``speed`` m/s,
         ``articulation`` rad, ``forks`` (3,) shift/lift m, tilt rad, ``gnss`` (3,) m when a
-        fix exists), ``vehicle_estimate`` (3,) the iSAM2 rear-axle pose when perception
-        is on, and ``image`` (H, W, 3) uint8, the schematic top view."""
+        fix exists), ``ee_pose`` (7,) the fork-tip frame in the world (module docstring),
+        ``vehicle_estimate`` (3,) the iSAM2 rear-axle pose when perception is on, and
+        ``image`` (H, W, 3) uint8, the schematic top view (unless ``observe_images`` is
+        off)."""
         self._require_ready("observe")
         arrays = self.simulator.observe().as_arrays()
         if self.perception_enabled:
-            arrays["vehicle_estimate"] = np.array(
-                planar_of_matrix(self.perception.vehicle_pose().as_matrix()))
-        arrays["image"] = self.simulator.snapshot()
+            vehicle = self._vehicle_estimate()
+            arrays["vehicle_estimate"] = np.array(vehicle)
+            arrays["ee_pose"] = pose_row(self._tip_from(vehicle))
+        else:
+            arrays["ee_pose"] = pose_row(self.simulator.fork_tip_matrix())
+        if self.observe_images:
+            arrays["image"] = self.simulator.snapshot()
         return arrays
 
     def apply(self, action: np.ndarray) -> None:
@@ -255,10 +322,12 @@ class ForkliftPlatform:
             raise PlatformError("ForkliftPlatform.apply() after stop(); reset() to continue")
         self.control_prior.track(np.asarray(action, dtype=float))
         if self.perception_enabled:
-            self.perception.update()
+            self.pallet_perception.update()
 
     def stop(self, max_periods: int = 50) -> None:
-        """Brake to standstill with the forks held where they are (idempotent)."""
+        """Brake to standstill with the forks held where they are (idempotent); counts
+        the calls in ``stop_calls``."""
+        self.stop_calls += 1
         if not self._ready or self._stopped:
             self._stopped = True
             return
@@ -269,15 +338,133 @@ class ForkliftPlatform:
                 break
         self._stopped = True
 
+    @property
+    def stopped(self) -> bool:
+        """True after :meth:`stop` until the next :meth:`reset`."""
+        return self._stopped
+
+    def action_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-period bounds ``(low, high)`` (5,) of the control reference ``[dx, dy,
+        dtheta, dz, dgamma]`` (m, m, rad, m, rad); the prior saturates beyond them."""
+        return -REFERENCE_LIMITS.copy(), REFERENCE_LIMITS.copy()
+
     def project(self, demonstration: Demonstration, source_entity: str, target_entity: str
                 ) -> Demonstration:
-        """Augmentation projection (paper 4.2) of a recorded forklift demonstration."""
+        """Augmentation projection (paper 4.2) of a recorded forklift demonstration
+        (:func:`bop_forklift_adapt.augment.project_demonstration`)."""
         from bop_forklift_adapt.augment import project_demonstration
 
         return project_demonstration(demonstration, source_entity, target_entity,
                                      self.simulator.config)
 
-    def evaluate_state(self) -> tuple[str, ...]:
-        """The true task-level state now (:func:`symbolic_state`)."""
+    def places(self) -> dict[str, np.ndarray]:
+        """The known site map: place name -> ``T_W_place`` (4, 4)."""
+        return place_matrices(self.simulator.scene)
+
+    def evaluate_state(self) -> frozenset[Atom]:
+        """The true task-level state now (:func:`symbolic_state`) as atoms: the
+        executor's ``StateEvaluator``. The predicates are the platform's own
+        (``forklift_at``, ``at``, ``loaded_pallet``, ``misplaced``); a learned domain
+        with other predicate names needs another evaluator or ``check_states=False``."""
         self._require_ready("evaluate_state")
-        return symbolic_state(self.simulator, self.thresholds)
+        return state_atoms(self.simulator, self.thresholds)
+
+    def relation_evaluators(self) -> dict[str, RelationEvaluator]:
+        """Grounding relations over world poses (:func:`bop_core.grounding.ground_entities`)
+        in the platform's predicate vocabulary, each returning 0.0 or 1.0:
+
+        - ``at(pallet, place)``: the pallet's origin within ``place_radius_m`` of the place;
+        - ``forklift_at(place)``: the estimated fork tip (:meth:`fork_tip_estimate`) is at
+          the place (module docstring);
+        - ``loaded_pallet(pallet)``: the pallet frame lies on the tines of the estimated
+          fork tip (entry face between the tine tips and the heel, within 0.3 m
+          laterally). The map keeps a carried pallet where it was last seen, so this only
+          holds for poses that follow the forks (the truth when perception is off).
+        """
+        limits = self.thresholds
+        tine_length = self.simulator.config.forks.tine_length
+
+        def at(pallet: Pose, place: Pose) -> float:
+            gap = pallet.translation[:2] - place.translation[:2]
+            return float(np.hypot(*gap) <= limits.place_radius_m)
+
+        def forklift_at(place: Pose) -> float:
+            tip = planar_of_matrix(self.fork_tip_estimate())
+            return float(tip_at_place(tip, planar_of_matrix(place.as_matrix()),
+                                      limits) is not None)
+
+        def loaded_pallet(pallet: Pose) -> float:
+            tip = planar_of_matrix(self.fork_tip_estimate())
+            local = relative(planar_of_matrix(pallet.as_matrix()), tip)
+            return float(-tine_length - 0.1 <= local[0] <= 0.1 and abs(local[1]) <= 0.3)
+
+        return {"at": at, "forklift_at": forklift_at, "loaded_pallet": loaded_pallet}
+
+
+class YardPerception:
+    """World-frame pallets and places for the executor (module docstring).
+
+    ``platform`` supplies the simulator, the :class:`MappedPalletPerception` and whether
+    perception is on; the mapper is restarted and updated by the platform. Mapped pallets
+    are reported once confirmed (``min_observations_to_confirm``), so call
+    :meth:`ForkliftExecutionPlatform.settle` after a reset before grounding.
+    """
+
+    def __init__(self, platform: ForkliftPlatform):
+        self.platform = platform
+
+    def pallets(self) -> list[PoseEstimate]:
+        """The pallets as ``T_world_pallet`` (mapped, or the truth when perception is off)."""
+        sim = self.platform.simulator
+        if not self.platform.perception_enabled:
+            return [PoseEstimate(pose=pose_of_matrix(body.pose), frame=WORLD_FRAME,
+                                 track_id=f"true_{k}", label=PALLET_LABEL, timestamp=sim.time)
+                    for k, body in enumerate(sim.pallets)]
+        mapper = self.platform.pallet_perception.mapper
+        if mapper is None:
+            raise PerceptionError("YardPerception.observe() before the platform was reset; "
+                                  "call platform.reset(seed) first")
+        return [PoseEstimate(pose=pallet.pose, frame=WORLD_FRAME, track_id=pallet.landmark_id,
+                             label=pallet.label, covariance=pallet.covariance,
+                             timestamp=sim.time)
+                for pallet in mapper.pallet_map(confirmed_only=True)]
+
+    def places(self) -> list[PoseEstimate]:
+        """Every place of the site map as ``T_world_place`` (exact, track id = name)."""
+        time = self.platform.simulator.time
+        return [PoseEstimate(pose=pose_of_matrix(matrix), frame=WORLD_FRAME, track_id=name,
+                             label=PLACE_LABEL, timestamp=time)
+                for name, matrix in self.platform.places().items()]
+
+    def observe(self) -> list[PoseEstimate]:
+        """Pallets then places, all in :data:`~bop_forklift_adapt.skill_io.WORLD_FRAME`."""
+        self.platform._require_ready("perception.observe")
+        return self.pallets() + self.places()
+
+
+class ForkliftExecutionPlatform(ForkliftPlatform):
+    """:class:`ForkliftPlatform` with :class:`YardPerception` as ``perception`` and no
+    images in :meth:`observe` by default: what :class:`~bop_core.executor.Executor` needs
+    (``observe()["ee_pose"]``, ``perception.observe()`` in ``"world"``, ``apply``,
+    ``stop``, ``action_limits``, ``evaluate_state``)."""
+
+    def __init__(self, scene: SceneSpec | None = None, start: Planar = (4.0, 0.0, 0.0),
+                 simulator: ForkliftSimulator | None = None,
+                 mapper_config: PalletMapperConfig | None = None,
+                 perception_enabled: bool = True,
+                 thresholds: StateThresholds | None = None, observe_images: bool = False):
+        super().__init__(scene, start, simulator, mapper_config, perception_enabled,
+                         thresholds, observe_images)
+        self.perception = YardPerception(self)
+
+    def settle(self, periods: int = 5) -> None:
+        """Stand still for ``periods`` control periods (forks held) so the map confirms
+        the pallets in view; time advances, nothing moves."""
+        self._require_ready("settle")
+        if self._stopped:
+            raise PlatformError("ForkliftPlatform.settle() after stop(); reset() first")
+        forks = self.simulator.truth().forks
+        for _ in range(periods):
+            self.simulator.drive(0.0, 0.0, forks.shift, forks.lift, forks.tilt)
+            if self.perception_enabled:
+                self.pallet_perception.update()
