@@ -17,14 +17,22 @@ from __future__ import annotations
 from bop_core.graph.model import TransitionGraph
 
 
-def bisimulation_blocks(graph: TransitionGraph) -> dict[int, int]:
-    """The coarsest forward-bisimulation partition as a map ``node id -> block id``."""
+def bisimulation_blocks(graph: TransitionGraph,
+                        initial: dict[int, int] | None = None) -> dict[int, int]:
+    """The coarsest forward-bisimulation partition as a map ``node id -> block id``.
+
+    ``initial`` (node id -> class) starts the refinement from a partition instead of one
+    block, so nodes of different classes are never merged (e.g. the sinks of a partial
+    graph, whose futures were simply not observed).
+    """
     nodes = sorted(graph.nodes)
     successors: dict[int, set[tuple[str, int]]] = {n: set() for n in nodes}
     for edge in graph.edges:
         successors[edge.source].add((edge.label, edge.target))
-    block = dict.fromkeys(nodes, 0)
-    count = 1 if nodes else 0
+    start: dict[tuple, int] = {}
+    block = {n: start.setdefault(("class", (initial or {}).get(n, 0)), len(start))
+             for n in nodes}
+    count = len(start)
     while True:
         numbering: dict[tuple, int] = {}
         refined: dict[int, int] = {}

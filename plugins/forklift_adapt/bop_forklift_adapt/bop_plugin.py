@@ -17,3 +17,10 @@ def perceptions() -> list[Backend]:
     return [Backend("perception", "forklift-adapt-pallet-map",
                     "bop_forklift_adapt.platform:MappedPalletPerception",
                     "Stereo pallet detector fused with odometry and RTK-GNSS by iSAM2")]
+
+
+@hookimpl
+def scenarios() -> list[Backend]:
+    return [Backend("scenario", "forklift", "bop_forklift_adapt.scenario:ForkliftScenario",
+                    "Simulated ADAPT forklift: the whole method, learned skills evaluated "
+                    "against the classical baseline (paper 5.2)")]

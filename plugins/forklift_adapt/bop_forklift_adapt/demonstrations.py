@@ -463,6 +463,21 @@ class EpisodePlan(BaseModel):
     start: str
 
 
+def canonical_episodes(scene: SceneSpec) -> list[tuple[dict[str, str], str, str]]:
+    """The first episodes of a randomized session: the operator shows the nominal task
+    first. Pallet ``k`` goes from its site to zone ``k`` with every other pallet at its
+    site; then, with the earlier pallets already in their zones, the last pallet goes to
+    its zone. ``(arrangement, pallet, target)`` each."""
+    pallets = [p.id for p in scene.pallets]
+    zones = _zones(scene)
+    sites = {p: site_id(p) for p in pallets}
+    out = [(dict(sites), p, zones[k]) for k, p in enumerate(pallets) if k < len(zones)]
+    if 1 < len(pallets) <= len(zones):
+        moved = {**sites, **{p: zones[k] for k, p in enumerate(pallets[:-1])}}
+        out.append((moved, pallets[-1], zones[len(pallets) - 1]))
+    return out
+
+
 def plan_episode(scene: SceneSpec, rng: np.random.Generator, episode: int,
                  randomize_yard: bool = True, targets: tuple[str, ...] | None = None,
                  start_places: tuple[str, ...] | None = None) -> EpisodePlan:
@@ -471,7 +486,10 @@ def plan_episode(scene: SceneSpec, rng: np.random.Generator, episode: int,
     when fixed); ``start_places`` the start places (default: every ground place)."""
     pallets = [p.id for p in scene.pallets]
     places = ground_places(scene)
-    if randomize_yard:
+    canonical = canonical_episodes(scene) if randomize_yard and targets is None else []
+    if episode < len(canonical):
+        arrangement, pallet, target = canonical[episode]
+    elif randomize_yard:
         options = []
         for arrangement in yard_arrangements(scene):
             taken = set(arrangement.values())

@@ -401,6 +401,10 @@ class ForkliftPlatform:
         return {"at": at, "forklift_at": forklift_at, "loaded_pallet": loaded_pallet}
 
 
+#: Distance (m) within which a mapped pallet's ID label is read (it is the pallet there).
+ID_READ_RANGE_M = 1.0
+
+
 class YardPerception:
     """World-frame pallets and places for the executor (module docstring).
 
@@ -414,20 +418,46 @@ class YardPerception:
         self.platform = platform
 
     def pallets(self) -> list[PoseEstimate]:
-        """The pallets as ``T_world_pallet`` (mapped, or the truth when perception is off)."""
+        """The pallets as ``T_world_pallet``, track id = the pallet's id.
+
+        Poses: the confirmed iSAM2 map (or the truth when perception is off); a pallet on
+        the forks is reported where the forks hold it (the vehicle pose estimate composed
+        with the pallet's pose on the forks), since the map keeps it where it was last
+        seen on the ground. Identity: each mapped pallet is named by the ID label the
+        camera reads on it (in the simulator: the pallet nearest the mapped pose, within
+        ``ID_READ_RANGE_M``); an unreadable one keeps its landmark id.
+        """
         sim = self.platform.simulator
+        carried = {b.id: b for b in sim.pallets if b.carried}
         if not self.platform.perception_enabled:
             return [PoseEstimate(pose=pose_of_matrix(body.pose), frame=WORLD_FRAME,
-                                 track_id=f"true_{k}", label=PALLET_LABEL, timestamp=sim.time)
-                    for k, body in enumerate(sim.pallets)]
+                                 track_id=body.id, label=PALLET_LABEL, timestamp=sim.time)
+                    for body in sim.pallets]
         mapper = self.platform.pallet_perception.mapper
         if mapper is None:
             raise PerceptionError("YardPerception.observe() before the platform was reset; "
                                   "call platform.reset(seed) first")
-        return [PoseEstimate(pose=pallet.pose, frame=WORLD_FRAME, track_id=pallet.landmark_id,
-                             label=pallet.label, covariance=pallet.covariance,
-                             timestamp=sim.time)
-                for pallet in mapper.pallet_map(confirmed_only=True)]
+        estimate = self.platform.pallet_perception.vehicle_pose().as_matrix()
+        truth_vehicle = _planar_matrix(sim.truth().vehicle.pose)
+        out: dict[str, PoseEstimate] = {}
+        for body in carried.values():
+            on_forks = np.linalg.inv(truth_vehicle) @ body.pose
+            out[body.id] = PoseEstimate(pose=pose_of_matrix(estimate @ on_forks),
+                                        frame=WORLD_FRAME, track_id=body.id,
+                                        label=PALLET_LABEL, timestamp=sim.time)
+        for pallet in mapper.pallet_map(confirmed_only=True):
+            position = pallet.pose.as_matrix()[:2, 3]
+            nearest = min(sim.pallets, key=lambda b: float(np.linalg.norm(b.pose[:2, 3]
+                                                                          - position)))
+            readable = float(np.linalg.norm(nearest.pose[:2, 3] - position)) <= \
+                ID_READ_RANGE_M
+            name = nearest.id if readable else pallet.landmark_id
+            if name in out:
+                continue  # the carried pallet, or a duplicate landmark of one pallet
+            out[name] = PoseEstimate(pose=pallet.pose, frame=WORLD_FRAME, track_id=name,
+                                     label=pallet.label, covariance=pallet.covariance,
+                                     timestamp=sim.time)
+        return list(out.values())
 
     def places(self) -> list[PoseEstimate]:
         """Every place of the site map as ``T_world_place`` (exact, track id = name)."""

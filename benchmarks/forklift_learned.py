@@ -1,0 +1,90 @@
+"""Paper 5.2.1 / 5.2.2 with learned skills: success rate vs demonstrations per skill.
+
+Usage::
+
+    .venv/bin/python benchmarks/forklift_learned.py                  # n = 1 5 10 30, 50 trials
+    .venv/bin/python benchmarks/forklift_learned.py --n 5 10 --trials 20
+    .venv/bin/python benchmarks/forklift_learned.py --quick          # n = 3, 3 trials, tiny nets
+    .venv/bin/python benchmarks/forklift_learned.py --long-horizon 20   # + 5.2.2 at each n
+
+For each n the whole learning pipeline runs from scratch (record n operator demonstrations
+per skill -> augment -> reference annotator -> graph -> bisimulation -> ASP with entity
+hints -> oracle -> diffusion sub-policies and termination predictors), then the learned
+load -> navigate -> unload cycle is run from ``--trials`` reset poses (truncated Gaussian,
+sigma 0.4 m / 15 deg, reached by the navigation module). The classical hand-engineered
+baseline runs on the same reset poses in the same invocation. Printed per n: strong and
+soft success, the ratio to the baseline's strong rate, learning and evaluation seconds;
+with ``--long-horizon K`` also the two-pallet, two-zone task (operators, plan seconds,
+successes of K). Run directories stay under ``--out`` (reset-pose plots:
+``<out>/n<k>/reset_poses.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[1, 5, 10, 30])
+    parser.add_argument("--trials", type=int, default=50)
+    parser.add_argument("--long-horizon", type=int, default=0, metavar="K")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench_forklift_learned"))
+    args = parser.parse_args(argv)
+
+    from bop_forklift_adapt.evaluation import evaluate_skill, plot_reset_poses
+    from bop_forklift_adapt.experiments import classical_cycle, evaluate_cycle, run_long_horizon
+    from bop_forklift_adapt.pipeline import ForkliftRunConfig, learn
+
+    if args.quick:
+        args.n, args.trials = [3], min(args.trials, 3)
+    scene = None
+    rows = []
+    for n in args.n:
+        run_dir = args.out / f"n{n}"
+        shutil.rmtree(run_dir, ignore_errors=True)
+        config = (ForkliftRunConfig.quick(args.seed, demos_per_skill=n) if args.quick
+                  else ForkliftRunConfig(seed=args.seed, demos_per_skill=n))
+        t0 = time.perf_counter()
+        learned = learn(config, run_dir,
+                        lambda m, n=n: print(f"  [n={n}] {m}", file=sys.stderr))
+        learn_s = time.perf_counter() - t0
+        scene = learned.scene
+        t0 = time.perf_counter()
+        summary, _ = evaluate_cycle(learned, args.trials, args.seed,
+                                    step_limit=config.operator_step_limit)
+        eval_s = time.perf_counter() - t0
+        plot_reset_poses(summary, run_dir / "reset_poses.png", scene, "pallet_a",
+                         title=f"n = {n}")
+        long = None
+        if args.long_horizon:
+            long = run_long_horizon(learned, args.long_horizon, args.seed,
+                                    step_limit=config.operator_step_limit)
+        rows.append((n, summary, learn_s, eval_s, long))
+    t0 = time.perf_counter()
+    baseline = evaluate_skill(classical_cycle("zone_1"), args.trials, args.seed, "pallet_a",
+                              scene)
+    base_s = time.perf_counter() - t0
+    print(f"\nforklift load-navigate-unload, {args.trials} trials per row (seed {args.seed})")
+    print(f"{'demos/skill':>11} {'strong':>7} {'soft':>6} {'/baseline':>9} {'learn s':>8} "
+          f"{'eval s':>7}  long horizon")
+    for n, summary, learn_s, eval_s, long in rows:
+        ratio = summary.strong_rate / baseline.strong_rate if baseline.strong_rate else 0.0
+        horizon = "-" if long is None else (f"{len(long.plan)} operators, plan "
+                                            f"{long.plan_s:.2f} s, {sum(long.successes)}/"
+                                            f"{len(long.successes)}")
+        print(f"{n:>11} {summary.strong_rate:>7.0%} {summary.soft_rate:>6.0%} {ratio:>9.2f} "
+              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon}")
+    print(f"{'classical':>11} {baseline.strong_rate:>7.0%} {baseline.soft_rate:>6.0%} "
+          f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

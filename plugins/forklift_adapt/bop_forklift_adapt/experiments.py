@@ -1,0 +1,270 @@
+"""The paper's forklift experiments with *learned* skills (5.2.1, 5.2.2).
+
+- :func:`evaluate_cycle`: the statistical evaluation of the load -> navigate -> unload
+  cycle. Each trial resets the forklift at a staging pose, drives it autonomously with the
+  navigation module to a reset pose drawn from the truncated Gaussian of
+  :class:`~bop_forklift_adapt.evaluation.ResetDistribution` (sigma 0.4 m, 15 deg), then
+  the :class:`~bop_core.executor.Executor` plans with the learned domain from the
+  recognised state to the goal snapshot "pallet in the target zone" and runs the learned
+  skill automata closed loop. Strong / soft success as in
+  :mod:`~bop_forklift_adapt.sim.success` (the unload's deposit displacement, the largest
+  contact force of the whole cycle); a cycle the executor did not finish fails with its
+  failed module as the reason.
+- :func:`run_long_horizon`: the two-pallet, two-zone task (eight operators) that no
+  demonstration shows, planned from the learned domain between two training snapshots.
+
+State recognition during execution (:class:`TrueStateEvaluator`): the simulator's true
+task-level state is looked up among the training graph's nodes and answered with that
+node's learned valuation, i.e. a perfect annotator over the training snapshots; a state
+no training snapshot shows is "not recognised".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+from pydantic import BaseModel, ConfigDict
+
+from bop_core.errors import BopError, ControlError
+from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
+from bop_core.planning.model import Atom
+from bop_forklift_adapt.evaluation import EvaluationSummary, ResetDistribution, TrialResult
+from bop_forklift_adapt.pipeline import LearnedForklift, node_truths
+from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
+from bop_forklift_adapt.sim.planar import compose
+from bop_forklift_adapt.sim.success import judge
+
+
+class TrueStateEvaluator:
+    """Executor state evaluator: true state -> the learned valuation of its training node."""
+
+    def __init__(self, platform, learned: LearnedForklift):
+        from bop_forklift_adapt.platform import symbolic_state
+
+        self._platform = platform
+        self._truth = symbolic_state
+        graph = learned.asp_graph
+        states = learned.abstraction.node_states[graph.name]
+        self._table: dict[frozenset[str], frozenset[Atom]] = {}
+        for node_id, valuation in states.items():
+            for truth in node_truths(graph, node_id):
+                self._table[truth] = valuation
+        self.last_truth: frozenset[str] | None = None
+
+    def evaluate_state(self) -> frozenset[Atom] | None:
+        truth = frozenset(self._truth(self._platform.simulator, self._platform.thresholds))
+        self.last_truth = truth
+        return self._table.get(truth)
+
+
+def _skills(learned: LearnedForklift) -> dict[str, OperatorSkill]:
+    library = learned.library
+    if library is None:
+        raise BopError("the run has no trained skills; train them first (learn(train=True))")
+    return {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name))
+            for name in library.manifest.operators}
+
+
+def cycle_truths(learned: LearnedForklift, pallet: str, target: str
+                 ) -> tuple[frozenset[str], frozenset[str]]:
+    """True start and goal state of the cycle: every pallet at its site and the forklift
+    at ``pallet``'s site; then ``pallet`` at ``target`` with the forklift there."""
+    others = [p.id for p in learned.scene.pallets if p.id != pallet]
+    start = {f"(at {p.id} site_{p.id})" for p in learned.scene.pallets}
+    start.add(f"(forklift_at site_{pallet})")
+    goal = {f"(at {p} site_{p})" for p in others} | {f"(at {pallet} {target})",
+                                                     f"(forklift_at {target})"}
+    return frozenset(start), frozenset(goal)
+
+
+class CycleTrial(BaseModel):
+    """One learned cycle: the trial and what the executor said."""
+
+    model_config = ConfigDict(frozen=True)
+    trial: TrialResult
+    plan: list[str] = []
+    failed_module: str | None = None
+
+
+def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Executor:
+    return Executor(platform, learned.library.domain, skills,
+                    learned.library.manifest.entity_labels,
+                    state_evaluator=TrueStateEvaluator(platform, learned),
+                    relation_evaluators=platform.relation_evaluators()
+                    if hasattr(platform, "relation_evaluators") else None,
+                    config=ExecutorConfig(operator_step_limit=step_limit, max_replans=2,
+                                          log_observations=False))
+
+
+def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
+                   pallet: str = "pallet_a", target: str = "zone_1",
+                   distribution: ResetDistribution | None = None, step_limit: int = 2500,
+                   progress=None) -> tuple[EvaluationSummary, list[CycleTrial]]:
+    """``trials`` learned load -> navigate -> unload cycles (module docstring)."""
+    from bop_forklift_adapt.navigation.navigator import navigate
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+
+    say = progress or (lambda _m: None)
+    dist = distribution or ResetDistribution()
+    start_truth, goal_truth = cycle_truths(learned, pallet, target)
+    goal = learned.node_state(goal_truth)
+    if goal is None:
+        raise BopError(f"no training snapshot shows the goal state {sorted(goal_truth)}; "
+                       "record more demonstrations (the user picks the goal among them)")
+    skills = _skills(learned)
+    nominal = dist.nominal_tip(learned.scene, pallet)
+    staging = compose(nominal, (-dist.staging_back, 0.0, 0.0))
+    platform = ForkliftExecutionPlatform(learned.scene)
+    executor = _executor(platform, learned, skills, step_limit)
+    rows: list[CycleTrial] = []
+    for index, offset in enumerate(dist.sample_offsets(trials, seed)):
+        tip = compose(nominal, tuple(float(v) for v in offset))
+        sim = platform.simulator
+        platform.reset(seed=seed * 1000 + index,
+                       start=vehicle_pose_for_tip(staging, sim.config.forks))
+        began = time.perf_counter()
+        reached, failure = False, "reset pose not reached"
+        try:
+            reached = navigate(sim, vehicle_pose_for_tip(tip, sim.config.forks), ignore=(),
+                               tolerance=(0.15, math.radians(5.0))).reached
+        except ControlError as exc:
+            failure = f"navigation to the reset pose: {exc}"
+        navigation_s = time.perf_counter() - began
+        began = time.perf_counter()
+        outcome, plan, module = None, [], None
+        if reached:
+            if platform.perception_enabled:
+                platform.pallet_perception.restart()
+            platform.settle()
+            sim.contacts.reset()
+            try:
+                result = executor.run(goal, name=f"cycle_{index}")
+                plan = result.plans[0] if result.plans else []
+                module = result.failed_module
+                reasons = () if result.success else (
+                    f"{result.failed_module or 'execution'}: {result.reason}",)
+                success = result.success
+            except BopError as exc:  # nothing was sent: e.g. the start state is unknown
+                module, reasons, success = "perception", (f"perception: {exc}",), False
+            unload = sim.unload_outcome(pallet, target)
+            load_push = float(sum(v * v for v in sim.pallet(pallet).push) ** 0.5)
+            outcome = judge(unload.done and success, sim.contacts.max_force,
+                            max(unload.displacement_m, load_push), extra_reasons=reasons)
+            failure = "; ".join(outcome.reasons)
+        rows.append(CycleTrial(trial=TrialResult(
+            index=index, reset_tip=tip, reached=reached, outcome=outcome, failure=failure,
+            navigation_s=navigation_s, skill_s=time.perf_counter() - began),
+            plan=plan, failed_module=module))
+        say(f"cycle trial {index + 1}/{trials}: "
+            + ("strong" if rows[-1].trial.strong else "soft" if rows[-1].trial.soft
+               else f"failed ({failure[:120]})"))
+    return EvaluationSummary(trials=tuple(r.trial for r in rows)), rows
+
+
+class LongHorizonResult(BaseModel):
+    """The two-pallet, two-zone task: plans, per-trial success, plan times (s)."""
+
+    plan: list[str]
+    plan_s: float
+    successes: list[bool]
+    reasons: list[str]
+
+    @property
+    def rate(self) -> float:
+        return sum(self.successes) / max(1, len(self.successes))
+
+
+def long_horizon_truths(learned: LearnedForklift, targets: Sequence[str] = ("zone_1", "zone_2")
+                        ) -> tuple[frozenset[str], frozenset[str]]:
+    """Start: every pallet at its site, the forklift at the first pallet's site; goal: the
+    k-th pallet at ``targets[k]``, the forklift at the last target."""
+    pallets = [p.id for p in learned.scene.pallets]
+    start = {f"(at {p} site_{p})" for p in pallets} | {f"(forklift_at site_{pallets[0]})"}
+    goal = {f"(at {p} {t})" for p, t in zip(pallets, targets, strict=False)}
+    goal.add(f"(forklift_at {targets[min(len(pallets), len(targets)) - 1]})")
+    return frozenset(start), frozenset(goal)
+
+
+def run_long_horizon(learned: LearnedForklift, trials: int, seed: int = 0, *,
+                     step_limit: int = 2500, progress=None) -> LongHorizonResult:
+    """Plan and execute the long-horizon task ``trials`` times (module docstring)."""
+    from bop_core.planning.fast_downward import FastDownwardPlanner
+    from bop_core.planning.problems import problem_from_atoms
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+
+    say = progress or (lambda _m: None)
+    start_truth, goal_truth = long_horizon_truths(learned)
+    start, goal = learned.node_state(start_truth), learned.node_state(goal_truth)
+    missing = [name for name, s in (("start", start), ("goal", goal)) if s is None]
+    if missing:
+        raise BopError(f"no training snapshot shows the long-horizon {' and '.join(missing)} "
+                       f"state ({sorted(start_truth)} -> {sorted(goal_truth)}); record more "
+                       "demonstrations")
+    domain = learned.abstraction.domain
+    objects = sorted(learned.hints.entities)
+    began = time.perf_counter()
+    plan = FastDownwardPlanner().plan(domain, problem_from_atoms(domain, objects, start, goal,
+                                                                 name="long_horizon"))
+    plan_s = time.perf_counter() - began
+    steps = [str(s) for s in plan.steps]
+    say(f"long horizon: {len(steps)} operators planned in {plan_s:.2f} s")
+    successes, reasons = [], []
+    if learned.library is None:
+        return LongHorizonResult(plan=steps, plan_s=plan_s, successes=[], reasons=[])
+    skills = _skills(learned)
+    platform = ForkliftExecutionPlatform(learned.scene)
+    executor = _executor(platform, learned, skills, step_limit)
+    first = learned.scene.pallets[0]
+    nominal = ResetDistribution().nominal_tip(learned.scene, first.id)
+    offsets = ResetDistribution(sigma_xy=0.2, sigma_theta=math.radians(5.0)).sample_offsets(
+        trials, seed + 77)
+    for index, offset in enumerate(offsets):
+        tip = compose(nominal, tuple(float(v) for v in offset))
+        platform.reset(seed=seed * 1000 + 500 + index,
+                       start=vehicle_pose_for_tip(tip, platform.simulator.config.forks))
+        platform.settle()
+        try:
+            result = executor.run(goal, name=f"long_horizon_{index}")
+            reason = f"{result.failed_module}: {result.reason}"
+            success = result.success
+        except BopError as exc:
+            reason, success = f"perception: {exc}", False
+        truth = frozenset(TrueStateEvaluator(platform, learned).evaluate_state() or ())
+        ok = success and truth == goal
+        successes.append(ok)
+        reasons.append("" if ok else reason)
+        say(f"long-horizon trial {index + 1}/{trials}: {'success' if ok else reasons[-1][:120]}")
+    return LongHorizonResult(plan=steps, plan_s=plan_s, successes=successes, reasons=reasons)
+
+
+def classical_cycle(target: str = "zone_1"):
+    """The classical baseline of the same cycle, as a runner for
+    :func:`~bop_forklift_adapt.evaluation.evaluate_skill`: the hand-engineered load, the
+    navigation module to the drop-off approach, the hand-engineered unload."""
+    from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController
+    from bop_forklift_adapt.demonstrations import unload_approach_tip
+    from bop_forklift_adapt.navigation.navigator import navigate
+
+    def run(sim, pallet_id: str):
+        controller = ClassicalLoadUnloadController(sim)
+        load = controller.load(pallet_id).outcome
+        if not load.done:
+            return load
+        pose, support = sim.scene.target_pose(target)
+        geometry = sim.scene.pallet(pallet_id).geometry
+        lift = max(sim.truth().forks.lift, support + controller.params.drop_clearance
+                   + geometry.pocket_top - sim.config.forks.tine_thickness)
+        goal = vehicle_pose_for_tip(unload_approach_tip(pose, controller.params),
+                                    sim.config.forks)
+        if not navigate(sim, goal, ignore=(pallet_id,), lift=lift).reached:
+            return judge(False, sim.contacts.max_force, 0.0,
+                         extra_reasons=("navigation to the drop-off did not arrive",))
+        force = sim.contacts.max_force
+        unload = controller.unload(pallet_id, target).outcome
+        displacement = max(unload.displacement_m, load.displacement_m)
+        return judge(unload.done, max(force, unload.max_force_n, load.max_force_n),
+                     displacement)
+
+    return run
