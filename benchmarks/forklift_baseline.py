@@ -26,7 +26,8 @@ def main() -> None:
     total = time.perf_counter() - began
     print(f"classical load, {len(summary.trials)} trials (seed {args.seed})")
     print(f"  strong success {summary.strong_rate:6.1%}   soft success {summary.soft_rate:6.1%}")
-    print(f"  reset reached  {sum(t.reached for t in summary.trials)}/{len(summary.trials)}")
+    print(f"  reset reached  {sum(t.reached for t in summary.trials)}/{len(summary.trials)}"
+          f"   (drives that replanned: {sum(t.replans > 0 for t in summary.trials)})")
     print(f"  mean navigation {statistics.mean(t.navigation_s for t in summary.trials):.2f} s, "
           f"mean skill {statistics.mean(t.skill_s for t in summary.trials):.2f} s, "
           f"total {total:.1f} s")

@@ -129,3 +129,29 @@ def test_partial_simplification_keeps_preconditions_that_forbid_unobserved_trans
     assert unobserved_transitions(bare, graph, objects, states) == 3
     kept = simplify_domain(domain, [graph], {"g": states}, {"g": objects}, partial=True)
     assert kept.actions[0].preconditions == (Atom("p", ("?x",)),)
+
+
+def test_typed_hints_fix_parameter_types_and_learn_the_yard():
+    from bop_core.abstraction.hints import parameter_types
+
+    graph, hints = yard_graph(["a", "b"], ["sa", "sb", "z"], ["sa", "sb"])
+    typed = hints.model_copy(update={"types": {"a": "pallet", "b": "pallet", "sa": "place",
+                                               "sb": "place", "z": "place"}})
+    ids = {lab: k for k, lab in enumerate(graph.labels, start=1)}
+    assert parameter_types(typed, ids) == {
+        (ids["load_pallet"], 1): "pallet", (ids["load_pallet"], 2): "place",
+        (ids["navigate"], 1): "place", (ids["navigate"], 2): "place",
+        (ids["unload_pallet"], 1): "pallet", (ids["unload_pallet"], 2): "place"}
+    # a partial graph: only the walk pallet a -> z, then b -> sa ... is observed
+    walk = graph.model_copy(update={"edges": graph.edges[::3]})
+    abstraction = ASPAbstractionSolver(threads=2).solve([walk], time_limit_s=60,
+                                                        assume_complete=False,
+                                                        hints={"yard": typed})
+    kinds = typed.types
+    for atoms in abstraction.node_states["yard"].values():
+        for atom in atoms:  # no predicate position mixes pallets and places
+            for other in atoms:
+                if atom.predicate == other.predicate:
+                    assert [kinds[x] for x in atom.args] == [kinds[x] for x in other.args]
+    with pytest.raises(AbstractionError, match="every entity one label"):
+        EntityHints(entities=("a", "b"), types={"a": "pallet"})

@@ -9,11 +9,14 @@ import pytest
 from bop_forklift_adapt.control.base import BaseControlGains, base_control, body_frame_error
 from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController
 from bop_forklift_adapt.control.forks import fork_references
-from bop_forklift_adapt.control.line_drive import drive_line
+from bop_forklift_adapt.control.gnss_odometry import GnssAidedOdometry
+from bop_forklift_adapt.control.line_drive import drive_line, settle_lift
 from bop_forklift_adapt.control.prior import ForkliftControlPrior
+from bop_forklift_adapt.evaluation import ResetDistribution
+from bop_forklift_adapt.navigation.navigator import navigate
 from bop_forklift_adapt.sim.actuators import ForkState, vehicle_pose_for_tip
 from bop_forklift_adapt.sim.planar import compose, pose_of_planar, se3_matrix
-from bop_forklift_adapt.sim.simulator import ForkliftSimulator
+from bop_forklift_adapt.sim.simulator import ForkliftObservation, ForkliftSimulator
 from bop_forklift_adapt.sim.vehicle import VehicleParams, integrate
 from bop_forklift_adapt.world import EUR_PALLET, default_scene
 
@@ -146,3 +149,66 @@ def test_plan_reference_replays_through_the_waypoints():
     assert math.hypot(end[0] - 12.0, end[1] + 6.0) < 0.12
     assert abs(end[2] + math.pi / 2) < math.radians(4.0) and end[3] == pytest.approx(0.25,
                                                                                        abs=0.01)
+
+
+def test_classical_approach_plans_around_the_pallet_it_is_about_to_load():
+    """From trial 28's reset pose of the 5.2.1 evaluation (0.5 m further back, 0.3 m to the
+    side) the approach manoeuvre used to sweep the tines through the pallet (1.3 kN, a
+    strong collision); planned with the pallet as an obstacle it never touches it."""
+    scene = default_scene()
+    dist = ResetDistribution()
+    nominal = dist.nominal_tip(scene, "pallet_a")
+    offset = tuple(float(v) for v in dist.sample_offsets(29, seed=0)[28])
+    sim = ForkliftSimulator(scene)
+    forks = sim.config.forks
+    sim.reset(seed=28, start=vehicle_pose_for_tip(compose(nominal, (-dist.staging_back, 0.0,
+                                                                   0.0)), forks))
+    reset = navigate(sim, vehicle_pose_for_tip(compose(nominal, offset), forks),
+                     tolerance=(0.15, math.radians(5.0)))
+    assert reset.reached and sim.contacts.max_force == 0.0
+    run = ClassicalLoadUnloadController(sim).load("pallet_a")
+    assert run.outcome.strong, run.outcome.reasons
+    assert run.outcome.max_force_n == 0.0
+
+
+def test_gnss_aided_odometry_learns_the_odometry_heading_drift_from_the_course():
+    """Odometry rotated 3 deg against the world (its heading drift): after a few metres of
+    GNSS course the heading and the position agree with the truth again."""
+    drift = math.radians(3.0)
+    rng = np.random.default_rng(0)
+    estimator = GnssAidedOdometry()
+    pose, gamma = (2.0, -1.0, 0.3), 0.0
+    c, s = math.cos(drift), math.sin(drift)
+    for k in range(200):  # 0.5 m/s, a gentle curve and back, 10 m
+        gamma = 0.25 * math.sin(k / 40.0)
+        pose, _ = integrate(pose, gamma, 0.5, 0.0, 0.1, PARAMS)
+        dx, dy = pose[0] - 2.0, pose[1] + 1.0
+        odometry = (2.0 + c * dx - s * dy, -1.0 + s * dx + c * dy, pose[2] + drift)
+        fix = np.array([pose[0], pose[1], 2.4]) + rng.normal(0.0, 0.015, 3)
+        estimate = estimator.pose(ForkliftObservation(
+            time=0.1 * (k + 1), odometry=odometry, speed=0.5, articulation=gamma,
+            forks=ForkState(), gnss=(fix, np.eye(3) * 0.015**2), detections=()))
+    assert abs(estimate[2] - pose[2]) < math.radians(0.6)
+    assert math.hypot(estimate[0] - pose[0], estimate[1] - pose[1]) < 0.03
+    learned = estimator.heading_correction
+    estimator.learn_heading = False  # held while working relative to fused estimates
+    for k in range(200, 260):
+        fix = np.array([pose[0] + 0.3, pose[1], 2.4])  # a biased course would rotate it
+        pose, _ = integrate(pose, 0.0, 0.5, 0.0, 0.1, PARAMS)
+        estimator.update(ForkliftObservation(
+            time=0.1 * (k + 1), odometry=pose, speed=0.5, articulation=0.0,
+            forks=ForkState(), gnss=(fix, np.eye(3) * 0.015**2), detections=()))
+    assert estimator.heading_correction == learned
+
+
+def test_settle_lift_can_hold_the_side_shift_while_the_forks_move():
+    """Setting a pallet down must not centre the shift (that drags the pallet sideways)."""
+    sim = ForkliftSimulator(default_scene(with_truck=False))
+    sim.reset(seed=0, start=(0.0, 0.0, 0.0), forks=ForkState(shift=0.08, lift=0.3))
+    truth = sim.truth
+    settle_lift(lambda: truth().forks.lift, sim.step, 0.05,
+                shift_now=lambda: truth().forks.shift)
+    assert truth().forks.lift == pytest.approx(0.05, abs=0.006)
+    assert truth().forks.shift == pytest.approx(0.08, abs=0.002)
+    settle_lift(lambda: truth().forks.lift, sim.step, 0.3)
+    assert abs(truth().forks.shift) < 0.03  # without shift_now the shift is centred

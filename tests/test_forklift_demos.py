@@ -188,3 +188,23 @@ def test_demonstrations_round_trip_on_disk(demos, tmp_path):
         np.testing.assert_allclose(back.observations["ee_pose"], demo.observations["ee_pose"])
         assert back.metadata["entities"] == demo.metadata["entities"]
         assert tuple(back.end.ground_truth["state"]) == tuple(demo.end.ground_truth["state"])
+
+
+def test_a_chained_session_is_one_walk_through_the_yard():
+    from bop_forklift_adapt.demonstrations import record_demonstrations
+    from bop_forklift_adapt.world import default_scene
+
+    demos = record_demonstrations(2, seed=3, scene=default_scene(with_truck=False),
+                                  chained=True)
+    skills = [d.ground_truth["skill"] for d in demos]
+    assert skills.count("navigate") == 4 and skills.count("load_pallet") == 2
+    by_id = {d.id: d for d in demos}
+    chain = [by_id[f"{name}_e{k:03d}{suffix}"] for k in range(2)
+             for name, suffix in (("navigate", "a"), ("load_pallet", ""), ("navigate", "b"),
+                                  ("unload_pallet", ""))]
+    for before, after in zip(chain, chain[1:], strict=False):
+        assert before.end.ground_truth["state"] == after.start.ground_truth["state"], (
+            before.id, after.id)
+    # the canonical session: pallet_a to zone_1, then pallet_b to zone_2
+    assert "(at pallet_a zone_1)" in chain[-1].end.ground_truth["state"]
+    assert "(at pallet_b zone_2)" in chain[-1].end.ground_truth["state"]

@@ -9,8 +9,12 @@ from bop_forklift_adapt.evaluation import (
     ResetDistribution,
     classical_load,
     evaluate_skill,
+    pallet_disturbance,
     plot_reset_poses,
 )
+from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
+from bop_forklift_adapt.sim.planar import compose
+from bop_forklift_adapt.sim.simulator import ForkliftSimulator
 from bop_forklift_adapt.world import default_scene
 from PIL import Image
 
@@ -40,3 +44,27 @@ def test_classical_baseline_succeeds_and_a_broken_skill_fails(tmp_path):
     image = np.asarray(Image.open(path).convert("RGB")).astype(int)
     blue = ((image[..., 2] > 150) & (image[..., 0] < 80)).sum()
     assert blue > 20 and list(tmp_path.iterdir()) == [path]
+
+
+def test_the_drive_to_the_reset_pose_leaves_the_pallet_untouched():
+    """Seed 14's first reset pose needs a manoeuvre next to the pallet; planning around the
+    pallet keeps it in place (the skill starts from an undisturbed pallet)."""
+
+    def do_nothing(sim, pallet_id):
+        return sim.load_outcome(pallet_id)
+
+    trial = evaluate_skill(do_nothing, 1, seed=14).trials[0]
+    assert trial.reached, trial.failure
+    assert trial.outcome.displacement_m == 0.0 and trial.outcome.max_force_n == 0.0
+
+
+def test_a_drive_that_pushes_the_pallet_is_reported():
+    scene = default_scene()
+    sim = ForkliftSimulator(scene)
+    pallet = scene.pallet("pallet_a").pose.tuple
+    sim.reset(seed=0, start=vehicle_pose_for_tip(compose(pallet, (-0.2, 0.0, 0.0)),
+                                                 sim.config.forks))
+    assert pallet_disturbance(sim, "pallet_a") == ""
+    for _ in range(20):  # tines on the ground, straight into the bottom boards
+        sim.drive(0.3, 0.0, 0.0, 0.0)
+    assert "touched pallet 'pallet_a'" in pallet_disturbance(sim, "pallet_a")

@@ -134,14 +134,14 @@ def test_relations_ground_the_pallet_and_the_place_the_forklift_is_at():
     platform.reset(seed=0)
     relations = platform.relation_evaluators()
     poses = {e.track_id: e.pose for e in platform.perception.observe()}
-    assert relations["at"](poses["true_0"], poses["site_pallet_a"]) == 1.0
-    assert relations["at"](poses["true_0"], poses["zone_1"]) == 0.0
+    assert relations["at"](poses["pallet_a"], poses["site_pallet_a"]) == 1.0
+    assert relations["at"](poses["pallet_a"], poses["zone_1"]) == 0.0
     assert relations["forklift_at"](poses["site_pallet_a"]) == 1.0
     assert relations["forklift_at"](poses["site_pallet_b"]) == 0.0
-    assert relations["loaded_pallet"](poses["true_0"]) == 0.0
+    assert relations["loaded_pallet"](poses["pallet_a"]) == 0.0
     state = platform.evaluate_state()
     grounding = ground_entities(platform.perception.observe(),
                                 {"pallet_a": "pallet", "site_pallet_a": "place"}, state,
                                 relations, allow_extra_detections=True)
-    assert grounding.mapping == {"true_0": "pallet_a", "site_pallet_a": "site_pallet_a"}
+    assert grounding.mapping == {"pallet_a": "pallet_a", "site_pallet_a": "site_pallet_a"}
     assert not grounding.ambiguous

@@ -8,7 +8,10 @@ Given to :meth:`~bop_core.abstraction.solver.ASPAbstractionSolver.solve`, the hi
   and edge groundings read in entity names and rho of the training scene is the
   identity), and
 - bind the first parameters of the action realising an edge to the edge's entities, in
-  order (``?x1`` = first entity, ...); further parameters stay free.
+  order (``?x1`` = first entity, ...); further parameters stay free;
+- with ``types`` (the entities' perception labels, ``Demonstration.metadata
+  ["entity_labels"]``), type every predicate argument and action parameter: a pallet
+  and a place are never arguments of the same predicate position.
 
 This removes the object symmetry and most grounding choices from the search, which is
 what makes scenes with five or more entities tractable. An edge whose supporting
@@ -36,6 +39,8 @@ class EntityHints(BaseModel):
     model_config = ConfigDict(frozen=True)
     entities: tuple[str, ...]
     edges: dict[str, tuple[str, ...]] = {}
+    #: entity -> perception label (its type); empty: untyped
+    types: dict[str, str] = {}
 
     @model_validator(mode="after")
     def _known_entities(self) -> EntityHints:
@@ -43,6 +48,10 @@ class EntityHints(BaseModel):
             raise AbstractionError(f"entity hints need distinct, non-empty entity names; got "
                                    f"{list(self.entities)}")
         known = set(self.entities)
+        if self.types and set(self.types) != known:
+            raise AbstractionError(f"entity hint types must give every entity one label; "
+                                   f"missing {sorted(known - set(self.types))}, unknown "
+                                   f"{sorted(set(self.types) - known)}")
         for key, names in self.edges.items():
             unknown = [n for n in names if n not in known]
             if unknown:
@@ -65,13 +74,15 @@ def _common_prefix(lists: Sequence[Sequence[str]]) -> tuple[str, ...]:
 
 
 def entity_hints(graph: TransitionGraph, demonstrations: Sequence, *,
-                 entities: Sequence[str] | None = None) -> EntityHints:
+                 entities: Sequence[str] | None = None, typed: bool = True) -> EntityHints:
     """Hints for ``graph`` from the demonstrations supporting its edges.
 
     ``entities`` fixes the graph's objects (default: every entity any supporting
-    demonstration names, sorted). Raises :class:`DemonstrationError` naming the
-    demonstration when its ``metadata["entities"]`` is missing or malformed, and when an
-    edge cites a demonstration that was not given.
+    demonstration names, sorted). With ``typed`` the entities' labels
+    (``metadata["entity_labels"]``) become their types when every entity has one.
+    Raises :class:`DemonstrationError` naming the demonstration when its
+    ``metadata["entities"]`` is missing or malformed, and when an edge cites a
+    demonstration that was not given.
     """
     by_id: Mapping[str, object] = {d.id: d for d in demonstrations}
     per_edge: dict[str, tuple[str, ...]] = {}
@@ -94,7 +105,15 @@ def entity_hints(graph: TransitionGraph, demonstrations: Sequence, *,
         if lists:
             per_edge[edge_key(*edge.key)] = _common_prefix(lists)
     objects = tuple(entities) if entities is not None else tuple(sorted(seen))
-    return EntityHints(entities=objects, edges=per_edge)
+    types: dict[str, str] = {}
+    if typed:
+        for demo in demonstrations:
+            for name, label in dict(demo.metadata.get("entity_labels") or {}).items():
+                if name in objects:
+                    types.setdefault(str(name), str(label))
+        if set(types) != set(objects):
+            types = {}  # some entity has no label: learn untyped
+    return EntityHints(entities=objects, edges=per_edge, types=types)
 
 
 def hint_facts(instance: int, hints: EntityHints, label_ids: Mapping[str, int]) -> list[str]:
@@ -108,4 +127,31 @@ def hint_facts(instance: int, hints: EntityHints, label_ids: Mapping[str, int]) 
         for k, name in enumerate(names, start=1):
             facts.append(f"hint({instance},{source},{target},{label_ids[label]},{k},"
                          f"{hints.object_index(name)}).")
+    kinds = {t: k for k, t in enumerate(sorted(set(hints.types.values())), start=1)}
+    for name, label in hints.types.items():
+        facts.append(f"otype({instance},{hints.object_index(name)},{kinds[label]}).")
+    for (label, k), kind in sorted(parameter_types(hints, label_ids).items()):
+        facts.append(f"fptype({label},{k},{kinds[kind]}).")
     return facts
+
+
+def parameter_types(hints: EntityHints, label_ids: Mapping[str, int]
+                    ) -> dict[tuple[int, int], str]:
+    """``(label id, parameter) -> type`` where every edge of the label binds that parameter
+    to an entity of one type (untyped hints: empty)."""
+    if not hints.types:
+        return {}
+    kinds: dict[tuple[int, int], set[str]] = {}
+    covered: dict[tuple[int, int], int] = {}  # edges that bind the parameter
+    edges: dict[int, int] = {}  # hinted edges per label
+    for key, names in hints.edges.items():
+        label = key.rpartition(" ")[0].partition(" ")[2]
+        if label not in label_ids:
+            continue
+        lab = label_ids[label]
+        edges[lab] = edges.get(lab, 0) + 1
+        for k, name in enumerate(names, start=1):
+            kinds.setdefault((lab, k), set()).add(hints.types[name])
+            covered[(lab, k)] = covered.get((lab, k), 0) + 1
+    return {slot: next(iter(types)) for slot, types in kinds.items()
+            if len(types) == 1 and covered[slot] == edges[slot[0]]}

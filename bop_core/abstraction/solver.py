@@ -81,8 +81,11 @@ def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str]
                 domain_name: str, total_s: float | None = None) -> CallOutcome:
     """Ground and solve once; stop ``optimize_time_s`` after the first model, and in any
     case ``total_s`` after solving began (when given)."""
-    ctl = clingo.Control([f"--parallel-mode={threads}", "--opt-mode=opt"] if threads > 1
-                         else ["--opt-mode=opt"])
+    import os
+
+    extra = os.environ.get("BOP_CLINGO_OPTIONS", "").split()
+    ctl = clingo.Control(([f"--parallel-mode={threads}", "--opt-mode=opt"] if threads > 1
+                          else ["--opt-mode=opt"]) + extra)
     for path in files:
         ctl.load(path)
     ctl.add("base", [], "\n".join(programs))

@@ -66,6 +66,7 @@ from bop_core.skills.serialization import (
     read_manifest,
     save_tensors,
     split_prefixed,
+    torch_threads,
     training_progress,
     write_json,
 )
@@ -242,6 +243,10 @@ class DiffusionPolicyConfig(BaseModel):
     number of demonstrations; the defaults train 10 demonstrations in well under a minute
     on one CPU core, see ``benchmarks/skills.py``). The optimizer is AdamW with the
     learning rate decayed along a cosine to 5 % of ``learning_rate`` over the run.
+    ``observation_min_half_range`` (observation units) is the smallest half range of the
+    observation normalization (:meth:`MinMaxNormalizer.fit`; 0: plain min-max).
+    ``inference_threads`` is torch's intra-op thread count while sampling (``None``: torch's
+    setting; 1 is fastest for one observation at a time on a small CPU).
     ``layout`` is the oracle's observation layout (opaque JSON); its fingerprint is saved
     and checked on load. ``sampling_seed`` seeds the policy's own sampling generator.
     """
@@ -261,6 +266,8 @@ class DiffusionPolicyConfig(BaseModel):
     batch_size: int = Field(256, ge=1)
     learning_rate: float = Field(1e-3, gt=0)
     weight_decay: float = Field(1e-6, ge=0)
+    observation_min_half_range: float = Field(0.0, ge=0)
+    inference_threads: int | None = Field(None, ge=1)
     sampling_seed: int = 0
     layout: dict[str, Any] = {}
 
@@ -397,7 +404,7 @@ class DiffusionSubPolicy:
         if epochs < 1:
             raise PolicyError(f"{where}: epochs must be >= 1, got {epochs}")
 
-        obs_norm = MinMaxNormalizer.fit(obs)
+        obs_norm = MinMaxNormalizer.fit(obs, cfg.observation_min_half_range)
         act_norm = MinMaxNormalizer.fit(act)
         obs_t = torch.as_tensor(obs_norm.normalize(obs), dtype=torch.float32, device=self.device)
         act_t = torch.as_tensor(act_norm.normalize(act).reshape(n_samples, -1),
@@ -471,7 +478,7 @@ class DiffusionSubPolicy:
         batch = obs2.shape[0]
         size = self.config.horizon * act_norm.dim
         cfg = self.config
-        with torch.inference_mode():
+        with torch_threads(cfg.inference_threads), torch.inference_mode():
             obs_t = torch.as_tensor(obs_norm.normalize(obs2), dtype=torch.float32,
                                     device=self.device)
             steps = self.schedule.steps

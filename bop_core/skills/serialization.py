@@ -135,10 +135,25 @@ class MinMaxNormalizer(BaseModel):
     maximum: list[float]
 
     @classmethod
-    def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
-        """Statistics over all but the last axis of ``data`` (``(..., dim)``)."""
+    def fit(cls, data: np.ndarray, min_half_range: float = 0.0) -> MinMaxNormalizer:
+        """Statistics over all but the last axis of ``data`` (``(..., dim)``).
+
+        ``min_half_range`` (data units) widens every dimension whose half range is smaller
+        to ``[center - min_half_range, center + min_half_range]``: a dimension that barely
+        varies in the training data (a pallet's height on the ground) is then not blown up
+        to ``[-1, 1]``, so sensor noise of that size at run time stays a small input instead
+        of a far out-of-distribution one. 0 keeps the plain min-max statistics.
+        """
+        if not min_half_range >= 0.0:
+            raise PolicyError(f"MinMaxNormalizer.fit: min_half_range must be >= 0, got "
+                              f"{min_half_range}")
         flat = np.asarray(data, dtype=np.float64).reshape(-1, data.shape[-1])
-        return cls(minimum=flat.min(axis=0).tolist(), maximum=flat.max(axis=0).tolist())
+        lo, hi = flat.min(axis=0), flat.max(axis=0)
+        if min_half_range > 0.0:
+            center = (hi + lo) / 2.0
+            half = np.maximum((hi - lo) / 2.0, min_half_range)
+            lo, hi = center - half, center + half
+        return cls(minimum=lo.tolist(), maximum=hi.tolist())
 
     @property
     def dim(self) -> int:
@@ -324,3 +339,27 @@ def training_progress(epochs: range, enabled: bool, description: str) -> Any:
     except ImportError:
         return epochs
     return tqdm(epochs, desc=description, unit="epoch")
+
+
+@contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with torch's intra-op thread count set to ``threads`` (restored
+    afterwards; ``None`` leaves it alone).
+
+    Batch-1 inference of the small skill networks is several times faster on one thread
+    than on a busy multi-core CPU, where the threads mostly wait for each other.
+    """
+    if threads is None:
+        yield
+        return
+    import torch
+
+    previous = torch.get_num_threads()
+    if previous == threads:
+        yield
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

@@ -47,6 +47,7 @@ from bop_core.skills.serialization import (
     read_manifest,
     save_tensors,
     split_prefixed,
+    torch_threads,
     training_progress,
     write_json,
 )
@@ -65,7 +66,10 @@ class TerminationConfig(BaseModel):
     -> ``hidden_dim``). ``delta`` is the label window in steps (used for gamma, eq. 20),
     ``threshold`` is tau_beta. Training length: ``epochs`` when set, else about
     ``training_steps`` optimizer steps of ``batch_size`` windows (AdamW, cosine decay to
-    5 % of ``learning_rate``). ``layout`` is the
+    5 % of ``learning_rate``). ``observation_min_half_range`` (observation units) is the
+    smallest half range of the input normalization (0: plain min-max).
+    ``inference_threads`` is torch's intra-op thread count while predicting (``None``:
+    torch's setting). ``layout`` is the
     oracle observation layout (opaque JSON; its fingerprint is checked on load).
     """
 
@@ -85,6 +89,8 @@ class TerminationConfig(BaseModel):
     batch_size: int = Field(64, ge=1)
     learning_rate: float = Field(1e-3, gt=0)
     weight_decay: float = Field(1e-4, ge=0)
+    observation_min_half_range: float = Field(0.0, ge=0)
+    inference_threads: int | None = Field(None, ge=1)
     layout: dict[str, Any] = {}
 
     @field_validator("layout", mode="before")
@@ -262,7 +268,8 @@ class TerminationPredictor:
         if not gamma > 0:
             raise PolicyError(f"{where}: positive_weight must be > 0, got {gamma}")
 
-        normalizer = MinMaxNormalizer.fit(np.concatenate(obs_list))
+        normalizer = MinMaxNormalizer.fit(np.concatenate(obs_list),
+                                          self.config.observation_min_half_range)
         window = self.config.window
         padded, starts = [], []
         offset = 0
@@ -346,7 +353,7 @@ class TerminationPredictor:
                                  dtype=torch.float32, device=self.device)
         index = torch.arange(len(seq))[:, None] + torch.arange(window)[None, :]
         out = []
-        with torch.inference_mode():
+        with torch_threads(self.config.inference_threads), torch.inference_mode():
             for chunk in torch.split(index.to(self.device), 512):
                 out.append(torch.sigmoid(network(padded[chunk])).cpu())
         return torch.cat(out).numpy().astype(np.float64)
@@ -362,7 +369,7 @@ class TerminationPredictor:
             hist = np.concatenate([np.repeat(hist[:1], window - len(hist), 0), hist])
         x = torch.as_tensor(normalizer.normalize(hist)[None], dtype=torch.float32,
                             device=self.device)
-        with torch.inference_mode():
+        with torch_threads(self.config.inference_threads), torch.inference_mode():
             return float(torch.sigmoid(network(x))[0])
 
     def __call__(self, history: np.ndarray) -> float:

@@ -64,9 +64,17 @@ static(P) :- pred(P), not fluent(P).
 % ---------------------------------------------------------------- groundings
 % tuples (A,B,C) of objects for the parameters, 0-padded
 tup(I,L,(0,0,0)) :- inst(I), aarity(L,0).
-tup(I,L,(A,0,0)) :- aarity(L,1), obj(I,A).
-tup(I,L,(A,B,0)) :- aarity(L,2), obj(I,A), obj(I,B), not bad2(L,A,B).
-tup(I,L,(A,B,C)) :- aarity(L,3), obj(I,A), obj(I,B), obj(I,C), not bad3(L,A,B,C).
+tup(I,L,(A,0,0)) :- aarity(L,1), obj(I,A), tfit(I,L,1,A).
+tup(I,L,(A,B,0)) :- aarity(L,2), obj(I,A), obj(I,B), not bad2(L,A,B), tfit(I,L,1,A),
+                    tfit(I,L,2,B).
+tup(I,L,(A,B,C)) :- aarity(L,3), obj(I,A), obj(I,B), obj(I,C), not bad3(L,A,B,C),
+                    tfit(I,L,1,A), tfit(I,L,2,B), tfit(I,L,3,C).
+% fixed parameter types (fptype/3, from hints: every edge of L binds parameter K to an
+% object of type T) restrict the groundings already when grounding
+#defined fptype/3.
+fixedpt(L,K) :- fptype(L,K,_).
+tfit(I,L,K,O) :- fptype(L,K,T), otype(I,O,T).
+tfit(I,L,K,O) :- label(L), K = 1..3, cand(I,O), not fixedpt(L,K).
 bad2(L,A,A) :- neq(L,1,2), cand(_,A).
 bad3(L,A,B,C) :- aarity(L,3), cand(I,A), cand(I,B), cand(I,C), neq(L,1,2), A = B.
 bad3(L,A,B,C) :- aarity(L,3), cand(I,A), cand(I,B), cand(I,C), neq(L,1,3), A = C.
@@ -155,3 +163,28 @@ hfit(I,N,M,L,K,O) :- hint(I,N,M,L,K,O).
 hfit(I,N,M,L,K,O) :- edge(I,N,M,L), K = 1..3, cand(I,O), not hinted(I,N,M,L,K).
 hfit(I,N,M,L,K,0) :- edge(I,N,M,L), K = 1..3, not hinted(I,N,M,L,K).
 :- hint(I,N,M,L,K,O), aarity(L,A), A < K.
+
+% ---------------------------------------------------------------- entity types
+% otype(I,O,T): object O of graph I has perception label T (hints.py). When present,
+% every predicate argument and every action parameter gets one type, schemas are
+% type-correct, groundings bind objects of the parameter's type, and valuations hold
+% only type-correct atoms. Hinted parameters take the hinted object's type.
+#defined otype/3.
+typed :- otype(_,_,_).
+otyp(T) :- otype(_,_,T).
+1 { qtype(P,1,T) : otyp(T) } 1 :- pred(P), parity(P,A), A >= 1, typed.
+1 { qtype(P,2,T) : otyp(T) } 1 :- pred(P), parity(P,2), typed.
+1 { ptype(L,X,T) : otyp(T) } 1 :- par(L,X), typed.
+:- hint(I,N,M,L,K,O), otype(I,O,T), par(L,K), not ptype(L,K,T).
+:- fptype(L,K,T), par(L,K), not ptype(L,K,T).
+wrongarg(L,P,X,Y) :- satom(L,P,X,Y), X > 0, qtype(P,1,T), not ptype(L,X,T).
+wrongarg(L,P,X,Y) :- satom(L,P,X,Y), Y > 0, qtype(P,2,T), not ptype(L,Y,T).
+:- pre(L,P,X,Y), wrongarg(L,P,X,Y).
+:- add(L,P,X,Y), wrongarg(L,P,X,Y).
+:- del(L,P,X,Y), wrongarg(L,P,X,Y).
+:- emap(I,N,M,L,(A,B,C)), A > 0, ptype(L,1,T), not otype(I,A,T).
+:- emap(I,N,M,L,(A,B,C)), B > 0, ptype(L,2,T), not otype(I,B,T).
+:- emap(I,N,M,L,(A,B,C)), C > 0, ptype(L,3,T), not otype(I,C,T).
+:- val(I,N,P,O1,O2), O1 > 0, qtype(P,1,T), not otype(I,O1,T).
+:- val(I,N,P,O1,O2), O2 > 0, qtype(P,2,T), not otype(I,O2,T).
+#show qtype/3. #show ptype/3.

@@ -67,7 +67,7 @@ from bop_forklift_adapt.control.reference import REFERENCE_NAMES, REFERENCE_UNIT
 from bop_forklift_adapt.navigation.navigator import navigate
 from bop_forklift_adapt.platform import symbolic_state
 from bop_forklift_adapt.sim.actuators import ForkParams, fork_tip_matrix, vehicle_pose_for_tip
-from bop_forklift_adapt.sim.planar import Planar, compose
+from bop_forklift_adapt.sim.planar import Planar, compose, planar_of_matrix
 from bop_forklift_adapt.sim.simulator import ForkliftSimulator, SimulatorConfig
 from bop_forklift_adapt.skill_io import (
     EE_CHANNEL,
@@ -526,19 +526,71 @@ def episode_plans(scene: SceneSpec, seed: int = 0, randomize_yard: bool = True,
         yield plan_episode(scene, rng, episode, randomize_yard, targets, start_places)
 
 
+def _continued_scene(sim: ForkliftSimulator) -> SceneSpec:
+    """The scene as it stands now: every pallet at its current pose (on the ground)."""
+    pallets = []
+    for spec in sim.scene.pallets:
+        x, y, theta = planar_of_matrix(sim.pallet(spec.id).pose)
+        pallets.append(spec.model_copy(update={"pose": PlanarPose(x=x, y=y, theta=theta),
+                                               "support": "ground"}))
+    return sim.scene.model_copy(update={"pallets": tuple(pallets)})
+
+
+def session_moves(scene: SceneSpec) -> list[tuple[str, str]]:
+    """The canonical start of a chained session, ``(pallet, target)`` each: pallet ``k``
+    to zone ``k`` in turn (the nominal task, ending with every pallet in its zone), then
+    each back to its site."""
+    pallets = [p.id for p in scene.pallets]
+    zones = _zones(scene)
+    there = [(p, zones[k]) for k, p in enumerate(pallets) if k < len(zones)]
+    return there + [(p, site_id(p)) for p, _ in there]
+
+
+def next_chained_plan(scene: SceneSpec, state: tuple[str, ...], rng: np.random.Generator,
+                      episode: int, targets: tuple[str, ...] | None = None
+                      ) -> EpisodePlan | None:
+    """The next episode of a chained session from the true ``state``: move ``episode`` of
+    :func:`session_moves` when it is possible from the yard as it stands, else a random
+    pallet (not at the forklift's place) to a random free place. None when nothing can
+    be moved."""
+    at, standing = _state_facts(state)
+    if at is None:
+        return None
+    moves = session_moves(scene) if targets is None else []
+    if episode < len(moves):
+        pallet, target = moves[episode]
+        if pallet in standing and standing[pallet] != at and target not in standing.values():
+            return EpisodePlan(arrangement=dict(standing), pallet=pallet, target=target,
+                               start=at)
+    places = ground_places(scene)
+    options = [(p, t) for p in sorted(standing) if standing[p] != at
+               for t in sorted(targets or places) if t not in standing.values()]
+    if not options:
+        return None
+    pallet, target = options[int(rng.integers(len(options)))]
+    return EpisodePlan(arrangement=dict(standing), pallet=pallet, target=target, start=at)
+
+
 def record_demonstrations(per_skill: int, seed: int = 0, scene: SceneSpec | None = None,
                           targets: tuple[str, ...] | None = None,
                           variability: OperatorVariability | None = None,
                           config: SimulatorConfig | None = None,
                           max_failures: int = 5, randomize_yard: bool = True,
-                          start_places: tuple[str, ...] | None = None) -> list[Demonstration]:
+                          start_places: tuple[str, ...] | None = None,
+                          chained: bool = False) -> list[Demonstration]:
     """``per_skill`` demonstrations of each of :data:`SKILLS` from operator episodes.
 
     Episode ``k`` follows plan ``k`` of :func:`episode_plans` (randomized yard, or the
     fixed episodes with ``randomize_yard=False``), is built by :func:`yard_scene` and
     starts at a place (:func:`start_pose_at`); its demonstrations carry the plan as
-    ``metadata["episode_plan"]``. An episode whose controller fails is dropped (at most
-    ``max_failures``, then :class:`DemonstrationError`). Same seed, same demonstrations.
+    ``metadata["episode_plan"]``. With ``chained`` the operator works one *session*:
+    each episode starts where the previous one ended (same yard, same vehicle pose), the
+    canonical moves first (:func:`session_moves`), then random ones
+    (:func:`next_chained_plan`), so the demonstrations form one walk through the yard's
+    states; a failed episode starts a new session. Chained episodes are kept whole, so
+    ``navigate`` (twice per episode) gets ``2 * per_skill`` demonstrations. An episode
+    whose controller fails is dropped (at most ``max_failures``, then
+    :class:`DemonstrationError`). Same seed, same demonstrations.
     """
     if per_skill < 1:
         raise DemonstrationError(f"per_skill must be at least 1, got {per_skill}")
@@ -552,25 +604,42 @@ def record_demonstrations(per_skill: int, seed: int = 0, scene: SceneSpec | None
     by_skill: dict[str, list[Demonstration]] = {s: [] for s in SKILLS}
     failures: list[str] = []
     plans = episode_plans(base, seed, randomize_yard, targets, start_places)
-    for episode, plan in enumerate(plans):
+    session: ForkliftSimulator | None = None
+    session_episode = 0
+    for episode in itertools.count():
         if min(len(d) for d in by_skill.values()) >= per_skill:
             break
-        episode_scene = yard_scene(base, plan.arrangement, rng, v)
-        sim = ForkliftSimulator(episode_scene, config)
-        start = start_pose_at(scene_places(episode_scene)[plan.start], rng, v,
-                              sim.config.forks)
-        sim.reset(seed=int(rng.integers(2**31)), start=start)
+        if chained and session is not None:
+            plan = next_chained_plan(base, symbolic_state(session), rng, session_episode,
+                                     targets)
+            if plan is None:
+                session = None
+        if not chained or session is None:
+            plan = next(plans) if not chained else plan_episode(
+                base, rng, 0, randomize_yard, targets, start_places)
+            session_episode = 0
+            episode_scene = yard_scene(base, plan.arrangement, rng, v)
+            sim = ForkliftSimulator(episode_scene, config)
+            start = start_pose_at(scene_places(episode_scene)[plan.start], rng, v,
+                                  sim.config.forks)
+            sim.reset(seed=int(rng.integers(2**31)), start=start)
+        else:
+            vehicle = session.truth().vehicle
+            sim = ForkliftSimulator(_continued_scene(session), config)
+            sim.reset(seed=int(rng.integers(2**31)), start=vehicle)
         try:
             demos = record_episode(sim, rng, episode, plan.pallet, plan.target, v)
         except ControlError as exc:
             failures.append(str(exc))
+            session = None
             if len(failures) > max_failures:
                 raise DemonstrationError(f"{len(failures)} operator episodes failed; last: "
                                          f"{exc}") from exc
             continue
+        session, session_episode = sim, session_episode + 1
         for demo in demos:
             demo.metadata["episode_plan"] = plan.model_dump()
             skill = demo.ground_truth["skill"]
-            if len(by_skill[skill]) < per_skill:
+            if chained or len(by_skill[skill]) < per_skill:
                 by_skill[skill].append(demo)
     return [d for s in SKILLS for d in by_skill[s]]

@@ -8,6 +8,12 @@ to the feasibility rectangle ``|x| <= half_extent_x``, ``|y| <= half_extent_y``,
 a staging pose ``staging_back`` m behind the nominal approach, *drives* to the sampled
 reset pose with the navigation module, resets the contact log, and runs the skill under
 test. Strong and soft success follow :mod:`bop_forklift_adapt.sim.success`.
+
+The drive to the reset pose plans around the pallet under test (it is an obstacle like
+any other: the reset poses keep the fork tips at least ``standoff - half_extent_x`` m from
+its face), so that the skill starts from an undisturbed pallet. A trial whose drive
+touches or moves the pallet anyway counts as not reaching its reset pose (the skill's
+verdict would otherwise include a push it did not cause).
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ class TrialResult(BaseModel):
     failure: str = ""
     navigation_s: float
     skill_s: float
+    replans: int = Field(default=0, description="replans of the drive to the reset pose")
 
     @property
     def strong(self) -> bool:
@@ -120,10 +127,17 @@ def evaluate_skill(run_skill: SkillRunner, trials: int, seed: int = 0,
         sim.reset(seed=seed * 1000 + index, start=vehicle_pose_for_tip(staging, sim.config.forks))
         began = time.perf_counter()
         failure = "reset pose not reached"
+        replans = 0
         try:
             nav = navigate(sim, vehicle_pose_for_tip(tip, sim.config.forks),
-                           ignore=(pallet_id,), tolerance=(0.15, math.radians(5.0)))
-            reached = nav.reached
+                           tolerance=(0.15, math.radians(5.0)))
+            reached, replans = nav.reached, nav.replans
+            if not reached:
+                failure = (f"reset pose not reached: ended {nav.error[0]:+.3f} m / "
+                           f"{nav.error[1]:+.3f} m / {nav.error[2]:+.3f} rad off")
+            disturbance = pallet_disturbance(sim, pallet_id)
+            if disturbance:
+                reached, failure = False, f"reset navigation {disturbance}"
         except ControlError as exc:
             reached, failure = False, f"navigation: {exc}"
         navigation_s = time.perf_counter() - began
@@ -139,8 +153,18 @@ def evaluate_skill(run_skill: SkillRunner, trials: int, seed: int = 0,
         results.append(TrialResult(index=index, reset_tip=tip, reached=reached,
                                    outcome=outcome, failure=failure,
                                    navigation_s=navigation_s,
-                                   skill_s=time.perf_counter() - began))
+                                   skill_s=time.perf_counter() - began, replans=replans))
     return EvaluationSummary(trials=tuple(results))
+
+
+def pallet_disturbance(sim: ForkliftSimulator, pallet_id: str) -> str:
+    """What the drive so far did to ``pallet_id`` in words ("" when nothing)."""
+    push = float(np.linalg.norm(sim.pallet(pallet_id).push))
+    touches = [e for e in sim.contacts.events if pallet_id in e.bodies]
+    if push <= 1e-6 and not touches:
+        return ""
+    peak = max((e.peak_force for e in touches), default=0.0)
+    return f"touched pallet {pallet_id!r} ({peak:.0f} N, pushed {push:.3f} m)"
 
 
 def plot_reset_poses(summary: EvaluationSummary, path: str | os.PathLike[str],

@@ -178,13 +178,25 @@ class LongHorizonResult(BaseModel):
 
 def long_horizon_truths(learned: LearnedForklift, targets: Sequence[str] = ("zone_1", "zone_2")
                         ) -> tuple[frozenset[str], frozenset[str]]:
-    """Start: every pallet at its site, the forklift at the first pallet's site; goal: the
-    k-th pallet at ``targets[k]``, the forklift at the last target."""
+    """Start: every pallet at its site and the forklift at another place (the training
+    snapshot the user picks; a place other than the first pallet's site when one was
+    observed, so the task needs all eight operators); goal: the k-th pallet at
+    ``targets[k]``, the forklift at the last target."""
     pallets = [p.id for p in learned.scene.pallets]
-    start = {f"(at {p} site_{p})" for p in pallets} | {f"(forklift_at site_{pallets[0]})"}
+    sites = {f"(at {p} site_{p})" for p in pallets}
+    observed = sorted({truth for n in learned.asp_graph.nodes
+                       for truth in node_truths(learned.asp_graph, n)}, key=sorted)
+    starts = [t for t in observed if sites <= t and len(t) == len(sites) + 1
+              and any(a.startswith("(forklift_at ") for a in t)]
+    away = [t for t in starts if f"(forklift_at site_{pallets[0]})" not in t]
+    start = (away or starts or [frozenset(sites | {f"(forklift_at site_{pallets[0]})"})])[0]
     goal = {f"(at {p} {t})" for p, t in zip(pallets, targets, strict=False)}
     goal.add(f"(forklift_at {targets[min(len(pallets), len(targets)) - 1]})")
     return frozenset(start), frozenset(goal)
+
+
+def _forklift_place(truth: frozenset[str]) -> str:
+    return next(a.strip("()").split()[1] for a in truth if a.startswith("(forklift_at "))
 
 
 def run_long_horizon(learned: LearnedForklift, trials: int, seed: int = 0, *,
@@ -216,8 +228,10 @@ def run_long_horizon(learned: LearnedForklift, trials: int, seed: int = 0, *,
     skills = _skills(learned)
     platform = ForkliftExecutionPlatform(learned.scene)
     executor = _executor(platform, learned, skills, step_limit)
-    first = learned.scene.pallets[0]
-    nominal = ResetDistribution().nominal_tip(learned.scene, first.id)
+    from bop_forklift_adapt.platform import scene_places
+
+    place = scene_places(learned.scene)[_forklift_place(start_truth)]
+    nominal = compose(place.tuple, (-ResetDistribution().standoff, 0.0, 0.0))
     offsets = ResetDistribution(sigma_xy=0.2, sigma_theta=math.radians(5.0)).sample_offsets(
         trials, seed + 77)
     for index, offset in enumerate(offsets):

@@ -14,6 +14,10 @@ from bop_core.training import TrainingConfig
 #: Phases per skill: navigate is one motion; load is approach + align / insert / lift +
 #: retract; unload is approach / place / lower + retract.
 FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 3, "unload_pallet": 3}
+#: Smallest half range (m, or unitless for rotation entries) of the observation
+#: normalization: dims that barely vary in the demonstrations (a pallet's height on the
+#: ground, read from the map at run time with centimetre noise) stay small inputs.
+OBSERVATION_MIN_HALF_RANGE = 0.05
 
 
 def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides: Any
@@ -27,18 +31,23 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
     change points still decide where each phase ends in every demonstration. ``small``
     gives the tiny CI networks of :meth:`TrainingConfig.small`.
     """
+    robust = dict(observation_min_half_range=OBSERVATION_MIN_HALF_RANGE, inference_threads=1)
     common: dict[str, Any] = dict(
         ee_channel="ee_pose", pose_prefix="pose.", relative_transform="all",
         rotation_encoding="6d", segmentation=SegmentationConfig(min_size=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1)
-    common.update(overrides)
     if small:
+        base = TrainingConfig.small(seed=seed)
+        common.update(diffusion={**base.diffusion, **robust},
+                      termination={**base.termination, **robust})
+        common.update(overrides)
         return TrainingConfig.small(seed=seed, **common)
-    base: dict[str, Any] = dict(
+    base_config: dict[str, Any] = dict(
         seed=seed,
         diffusion=dict(hidden_dim=128, n_blocks=3, step_embedding_dim=64,
-                       training_steps=3000, batch_size=256, learning_rate=1e-3),
-        termination=dict(window=24, hidden_dim=64, layers=2, heads=4, delta=6,
-                         training_steps=1500, batch_size=256, learning_rate=1e-3))
-    base.update(common)
-    return TrainingConfig(**base)
+                       training_steps=2000, batch_size=256, learning_rate=1e-3, **robust),
+        termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=6,
+                         training_steps=400, batch_size=128, learning_rate=2e-3, **robust))
+    base_config.update(common)
+    base_config.update(overrides)
+    return TrainingConfig(**base_config)

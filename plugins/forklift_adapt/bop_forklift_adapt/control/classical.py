@@ -8,18 +8,31 @@ control reference tracked by the prior (eqs. 8-11), so a run can be recorded at 
 control-reference level.
 
 Load (phases): ``approach`` Hybrid A* to the pre-insertion pose (fork tip ``standoff`` in
-front of the entry face, forks at pocket height) -> ``align`` drive along the pallet's
-centre line to ``face_gap`` before the face while eqs. 8-10 align the vehicle and eq. 11
-shifts the forks onto the line; if the residual lateral/heading error exceeds
-``insert_tolerance`` back off and retry -> ``insert`` to ``insertion`` metres ->
+front of the entry face, forks at pocket height; the pallet itself is an obstacle of that
+plan, so the path cannot sweep the tines through it, and is ignored only when the
+pre-insertion pose is too close to it for the planner's footprint) -> ``align`` drive
+along the pallet's centre line to ``face_gap`` before the face while eqs. 8-10 align the
+vehicle and eq. 11 shifts the forks onto the line; if the residual lateral/heading error
+exceeds ``insert_tolerance`` back off and retry -> ``insert`` to ``insertion`` metres ->
 ``lift`` by ``lift_clearance`` -> ``retract`` straight back by ``retreat`` along the
-vehicle's own heading (not the estimated pallet axis, so the tines slide out the way they
-went in).
+vehicle's own heading through the shifted tines (not the estimated pallet axis, so the
+tines slide out the way they went in).
 
 Unload: ``approach`` to the pre-drop pose (the carried pallet ``standoff`` in front of the
 target, lifted above the target support) -> ``place`` along the target line until the
 pallet is over it -> ``lower`` to pocket height (the pallet is set down on the way) ->
 ``retract``.
+
+Side shift. A line drive puts the *shifted* tines on its line (eq. 11 takes up the
+lateral error at once, the base follows), so the place line is where the shifted tines
+must be for the pallet to land on the target, and the retract line runs through them.
+While the lift moves (lifting a pallet, setting it down) the shift is held: centring it
+there would drag the pallet sideways on the tines or push its blocks.
+
+Heading. The GNSS course corrects the odometry heading only while the controller drives
+to a map target (the unload approach); loading works relative to the detected pallet,
+so there, and from ``place`` on, the heading correction is held
+(:attr:`GnssAidedOdometry.learn_heading`) and the pallet estimate stays consistent.
 """
 
 from __future__ import annotations
@@ -119,11 +132,20 @@ class ClassicalLoadUnloadController:
         self.sim.contacts.reset()
 
     # --- motions ----------------------------------------------------------------------
-    def _navigate_tip(self, tip_goal: Planar, lift: float, ignore: tuple[str, ...]) -> None:
+    def _navigate_tip(self, tip_goal: Planar, lift: float, ignore: tuple[str, ...],
+                      fallback_ignore: tuple[str, ...] = ()) -> None:
+        """Navigate the fork tip to ``tip_goal`` with the forks at ``lift`` (m), planning
+        around every ground pallet but ``ignore``; when no plan exists that way, plan again
+        also ignoring ``fallback_ignore``."""
         goal = vehicle_pose_for_tip(tip_goal, self.sim.config.forks)
-        result = navigate(self.sim, goal, ignore=ignore, lift=lift, pose_source=self._state,
-                          on_period=self._log_external)
-        del result
+        try:
+            navigate(self.sim, goal, ignore=ignore, lift=lift, pose_source=self._state,
+                     on_period=self._log_external)
+        except ControlError:
+            if not fallback_ignore:
+                raise
+            navigate(self.sim, goal, ignore=ignore + fallback_ignore, lift=lift,
+                     pose_source=self._state, on_period=self._log_external)
         self._settle_lift(lift)
 
     def _log_external(self, reference: np.ndarray) -> None:
@@ -132,7 +154,10 @@ class ClassicalLoadUnloadController:
             self.record(np.asarray(reference, dtype=float), self._phase)
 
     def _settle_lift(self, lift: float) -> None:
-        settle_lift(lambda: self._forks().lift, self._apply, lift)
+        """Move the forks to ``lift`` (m) with the vehicle at rest and the side shift held
+        (the tines may be inside a pallet: lifting it, setting it down)."""
+        settle_lift(lambda: self._forks().lift, self._apply, lift,
+                    shift_now=lambda: self._forks().shift)
 
     def _drive_line(self, line: Planar, end: float, speed: float, lift: float,
                     update: Callable[[], Planar] | None = None) -> None:
@@ -142,15 +167,19 @@ class ClassicalLoadUnloadController:
                    self.params.deceleration, update, self.params.max_periods)
 
     def _back_out(self, distance: float, lift: float) -> None:
-        """Reverse ``distance`` m along the line of the current heading."""
+        """Reverse ``distance`` m along the line of the current heading through the
+        *shifted* tines (a line drive keeps the tines on its line, so the shift stays put
+        and the tines slide out of the pockets the way they went in)."""
         tip = self._tip()
-        self._drive_line(tip[:3], -distance, self.params.retreat_speed, lift)
+        line = compose(tip[:3], (0.0, self._forks().shift, 0.0))
+        self._drive_line(line, -distance, self.params.retreat_speed, lift)
 
     # --- load -------------------------------------------------------------------------
     def load(self, pallet_id: str) -> ClassicalRun:
         """Pick up ``pallet_id`` (its map pose is the prior) and back away with it."""
         p = self.params
         self._reset_log()
+        self.localization.learn_heading = False
         spec = self.sim.scene.pallet(pallet_id)
         support = 0.0 if spec.support == "ground" else self.sim.scene.truck(spec.support).bed_height
         tine = self.sim.config.forks.tine_thickness
@@ -167,7 +196,8 @@ class ClassicalLoadUnloadController:
         for attempt in range(p.retries + 1):
             self._begin("approach" if attempt == 0 else "retry")
             line = pallet_line()
-            self._navigate_tip(compose(line, (-p.standoff, 0.0, 0.0)), entry, (pallet_id,))
+            self._navigate_tip(compose(line, (-p.standoff, 0.0, 0.0)), entry, (),
+                               fallback_ignore=(pallet_id,))
             self._begin("align")
             self._drive_line(pallet_line(), -p.face_gap, p.approach_speed, entry, pallet_line)
             line = tracker.estimate[:3]
@@ -204,15 +234,14 @@ class ClassicalLoadUnloadController:
         carry_gap = geometry.pocket_top - tine  # pallet bottom below the tine underside
         travel_lift = max(self._forks().lift, support + p.drop_clearance + carry_gap)
         entry = support + geometry.entry_height(tine)
-        # fork-tip pose that puts the pallet frame on the target (shift kept where it is)
-        shift = self._forks().shift
-        tip_on_target = compose(target.tuple, relative((0.0, 0.0, 0.0),
-                                                       (insertion_offset[0],
-                                                        insertion_offset[1] + shift,
-                                                        insertion_offset[2])))
+        # where the (shifted) tines must be to put the pallet frame on the target: a line
+        # drive puts the shifted tines on its line, whatever the shift ends up at
+        tip_on_target = compose(target.tuple, relative((0.0, 0.0, 0.0), insertion_offset))
         self._begin("approach")
+        self.localization.learn_heading = True
         self._navigate_tip(compose(tip_on_target, (-p.standoff, 0.0, 0.0)), travel_lift,
                            (pallet_id,))
+        self.localization.learn_heading = False
         self._begin("place")
         self._drive_line(tip_on_target, 0.0, p.approach_speed, travel_lift)
         self._begin("lower")

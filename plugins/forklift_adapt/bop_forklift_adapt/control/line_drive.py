@@ -59,11 +59,17 @@ def drive_line(tip: Callable[[], tuple[float, float, float, float]],
 
 
 def settle_lift(lift_now: Callable[[], float], apply: Callable[[np.ndarray], object],
-                lift: float, tolerance: float = 0.005, max_periods: int = 200) -> int:
-    """Hold the vehicle and move the forks to ``lift`` (m); returns the periods used."""
+                lift: float, tolerance: float = 0.005, max_periods: int = 200,
+                shift_now: Callable[[], float] | None = None) -> int:
+    """Hold the vehicle and move the forks to ``lift`` (m); returns the periods used.
+
+    The reference's ``dy`` is the side-shift position (eq. 11), so without ``shift_now``
+    the shift is centred while the forks move; with it (a reader of the current shift, m)
+    the shift is held where it is, as it must be while the tines are inside a pallet."""
     for periods in range(max_periods):
         current = lift_now()
         if abs(current - lift) <= tolerance:
             return periods
-        apply(np.array([0.0, 0.0, 0.0, lift - current, 0.0]))
+        dy = 0.0 if shift_now is None else shift_now()
+        apply(np.array([0.0, dy, 0.0, lift - current, 0.0]))
     raise ControlError(f"fork lift did not reach {lift:.3f} m within {max_periods} periods")

@@ -60,6 +60,10 @@ class PlannerParams(BaseModel):
     gains: BaseControlGains = BaseControlGains(k1=3.0, k2=2.0)
 
 
+class NoPathError(ControlError):
+    """The search exhausted its node budget without connecting to the goal."""
+
+
 @dataclass(frozen=True)
 class Primitive:
     """One motion primitive in the start's frame: samples (S, 3), gammas (S,)."""
@@ -214,7 +218,7 @@ class HybridAStar:
                     continue
                 counter += 1
                 heapq.heappush(frontier, (child.cost + heuristic(child.pose), counter, child))
-        raise ControlError(f"no collision-free path to goal {tuple(round(v, 3) for v in goal)} "
+        raise NoPathError(f"no collision-free path to goal {tuple(round(v, 3) for v in goal)} "
                            f"within {p.max_expansions} expansions; the goal is unreachable "
                            "for the articulated vehicle (blocked, or too tight to turn)")
 

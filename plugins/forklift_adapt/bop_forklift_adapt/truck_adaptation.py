@@ -1,0 +1,372 @@
+"""Single-demonstration adaptation of a learned forklift to a truck-bed drop-off (paper 5.2.3).
+
+1. **Demonstration** (:func:`record_truck_demonstration`): in the yard with a truck
+   (:func:`truck_scene`) the operator loads a pallet, drives it to the front of a truck
+   slot with the forks at the *ground* carrying height (as the learned ``navigate`` leaves
+   them), and the classical controller unloads it onto the bed, 1.7 m up: lift to the
+   bed height plus clearance, drive in, lower, retract. Only the unload is recorded, as
+   ``unload_pallet_on_truck`` with ``metadata["entities"] = [pallet, slot]``.
+2. **Symbols** (:mod:`~bop_forklift_adapt.truck_symbols`): no ASP run. The operator is a
+   copy of ``unload_pallet``'s schema and the slot is the twin of a free zone.
+3. **Skill** (:mod:`~bop_forklift_adapt.complementary_skill`): the oracle finds the
+   residual dims (the relative height of the slot), the residual automaton is trained
+   from the single demonstration, and at run time it sets ``dz`` while the trained base
+   ``unload_pallet`` automaton does the rest.
+4. **Evaluation** (:func:`evaluate_truck_unload`): trials of the new operator through the
+   :class:`~bop_core.executor.Executor` from perturbed poses in front of the slot, and the
+   plan of the whole cycle (:func:`truck_cycle_plan`).
+
+Frames and units as in :mod:`~bop_forklift_adapt.skill_io` (world ``W``, metres, radians).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from bop_core.data.demonstration import Demonstration
+from bop_core.errors import BopError, ControlError, DemonstrationError
+from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
+from bop_core.planning.model import Atom, Domain, State
+from bop_core.training import TrainingConfig
+from bop_forklift_adapt.complementary_skill import (
+    ComplementarySkill,
+    load_complementary,
+    residual_for,
+    train_residual,
+    uncovered_axes,
+)
+from bop_forklift_adapt.evaluation import EvaluationSummary, ResetDistribution, TrialResult
+from bop_forklift_adapt.pipeline import LearnedForklift, node_truths
+from bop_forklift_adapt.sim.planar import compose
+from bop_forklift_adapt.truck_symbols import (
+    BASE_OPERATOR,
+    NEW_OPERATOR,
+    TruckSlotExtension,
+    extend_domain,
+    plan_to_slot,
+    slot_goal,
+)
+from bop_forklift_adapt.world import SceneSpec, TruckSpec, default_scene
+
+DEFAULT_SLOT = "truck_slot0"
+DEFAULT_ZONE = "zone_1"
+
+
+def truck_scene(scene: SceneSpec, truck: TruckSpec | None = None) -> SceneSpec:
+    """``scene`` with a truck (default: the paper yard's, bed edge at x = 19 m, bed top
+    1.7 m); raises :class:`~bop_core.errors.PlatformError` on clashing ids."""
+    spec = truck or default_scene(with_truck=True).trucks[0]
+    return SceneSpec.model_validate({**scene.model_dump(), "trucks": [spec.model_dump()]})
+
+
+def _ground_carry_lift(sim, params, pallet: str) -> float:
+    geometry = sim.scene.pallet(pallet).geometry
+    return max(sim.truth().forks.lift, params.drop_clearance + geometry.pocket_top
+               - sim.config.forks.tine_thickness)
+
+
+def load_and_approach_slot(sim, pallet: str, slot: str, params=None,
+                           tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+    """Classical load of ``pallet`` (from a reset ``sim``), then navigation with the forks
+    at the ground carrying height until the fork tip is ``tip_offset`` (in the approach
+    frame, m, m, rad) from the slot's unload approach pose. Returns the classical
+    controller (it remembers how the pallet sits on the forks); raises
+    :class:`~bop_core.errors.ControlError` when a controller fails."""
+    from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController
+    from bop_forklift_adapt.demonstrations import unload_approach_tip
+    from bop_forklift_adapt.navigation.navigator import navigate
+    from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
+
+    controller = ClassicalLoadUnloadController(sim, params)
+    spec = sim.scene.pallet(pallet)
+    entry = spec.geometry.entry_height(sim.config.forks.tine_thickness)
+    approach = compose(spec.pose.tuple, (-controller.params.standoff, 0.0, 0.0))
+    if not navigate(sim, vehicle_pose_for_tip(approach, sim.config.forks), lift=entry).reached:
+        raise ControlError(f"navigation to the approach of {pallet} did not arrive")
+    run = controller.load(pallet)
+    if not run.outcome.done:
+        raise ControlError(f"classical load of {pallet} failed: {run.outcome.reasons}")
+    target, _ = sim.scene.target_pose(slot)
+    tip = compose(unload_approach_tip(target, controller.params), tip_offset)
+    result = navigate(sim, vehicle_pose_for_tip(tip, sim.config.forks), ignore=(pallet,),
+                      lift=_ground_carry_lift(sim, controller.params, pallet),
+                      tolerance=(0.15, math.radians(5.0)))
+    if not result.reached:
+        raise ControlError(f"navigation to the front of {slot} ended {result.error} off")
+    return controller
+
+
+def record_truck_demonstration(scene: SceneSpec, pallet: str = "pallet_a",
+                               slot: str = DEFAULT_SLOT, seed: int = 0) -> Demonstration:
+    """The single ``unload_pallet_on_truck`` demonstration (module docstring, step 1).
+
+    ``scene`` must have a truck with ``slot``; the operator's distances are drawn like
+    the base demonstrations' (:func:`~bop_forklift_adapt.demonstrations.operator_params`).
+    Raises :class:`~bop_core.errors.DemonstrationError` when the classical unload fails.
+    """
+    from bop_forklift_adapt.demonstrations import (
+        OperatorVariability,
+        SkillRecorder,
+        operator_params,
+        start_pose_at,
+        yard_scene,
+    )
+    from bop_forklift_adapt.sim.simulator import ForkliftSimulator
+    from bop_forklift_adapt.skill_io import scene_places, site_id
+
+    rng = np.random.default_rng([seed, 53])
+    variability = OperatorVariability()
+    episode = yard_scene(scene, {}, rng, variability)
+    if slot not in scene_places(episode):
+        raise DemonstrationError(f"the scene has no truck slot {slot!r}; add a truck "
+                                 "(truck_scene)")
+    sim = ForkliftSimulator(episode)
+    others = [p.id for p in episode.pallets if p.id != pallet]
+    start_place = site_id(others[0]) if others else "zone_2"
+    sim.reset(seed=int(rng.integers(2**31)), start=start_pose_at(
+        scene_places(episode)[start_place], rng, variability, sim.config.forks))
+    params = operator_params(rng, variability)
+    controller = load_and_approach_slot(sim, pallet, slot, params)
+    recorder = SkillRecorder(sim, NEW_OPERATOR)
+    controller.record = recorder.record
+    run = controller.unload(pallet, slot)
+    if not run.outcome.done:
+        raise DemonstrationError(f"the classical unload onto {slot} failed: "
+                                 f"{'; '.join(run.outcome.reasons)}", "truck demonstration")
+    target, support = episode.target_pose(slot)
+    meta = {"scene": episode.model_dump(mode="json"), "pallet": pallet, "entity": slot,
+            "place": slot, "entities": [pallet, slot], "target_pose": list(target.tuple),
+            "support_height": support, "operator": params.model_dump(),
+            "complementary_to": BASE_OPERATOR}
+    return recorder.finish(f"{NEW_OPERATOR}_e000", meta, {"outcome": run.outcome.model_dump()})
+
+
+def unload_roles(learned: LearnedForklift) -> tuple[str, str, list[tuple[Demonstration, dict]]]:
+    """``(pallet parameter, place parameter, [(demo, binding)])`` of the base unload
+    operator, read from the training bindings and the entities' labels."""
+    from bop_core.training import object_entity_map, operator_bindings
+    from bop_forklift_adapt.skill_io import PALLET_LABEL, entity_labels
+
+    rho = object_entity_map(learned.abstraction, learned.asp_graph, learned.demonstrations)
+    rows = operator_bindings(learned.abstraction, learned.asp_graph, learned.demonstrations,
+                             rho)[BASE_OPERATOR]
+    if not rows:
+        raise BopError(f"the learned run has no {BASE_OPERATOR} demonstrations")
+    labels = entity_labels(learned.scene)
+    sample = rows[0].binding
+    pallets = [p for p, e in sample.items() if labels.get(e) == PALLET_LABEL]
+    places = [p for p, e in sample.items() if labels.get(e) not in (None, PALLET_LABEL)]
+    if len(pallets) != 1 or len(places) != 1:
+        raise BopError(f"{BASE_OPERATOR} binds {sample}; expected one pallet and one place")
+    by_id = {d.id: d for d in learned.demonstrations}
+    return pallets[0], places[0], [(by_id[r.demonstration], r.binding) for r in rows]
+
+
+@dataclass
+class TruckAdaptation:
+    """What :func:`adapt_to_truck` produced."""
+
+    scene: SceneSpec
+    demonstration: Demonstration
+    extension: TruckSlotExtension
+    domain: Domain
+    skill: ComplementarySkill
+    pallet_parameter: str
+    place_parameter: str
+    train_s: float
+
+
+def _reference_valuation(learned: LearnedForklift, zone: str) -> State:
+    """A learned valuation in which ``zone`` is free: the cycle's start snapshot."""
+    from bop_forklift_adapt.experiments import cycle_truths
+
+    start, _ = cycle_truths(learned, learned.scene.pallets[0].id, zone)
+    valuation = learned.node_state(start)
+    if valuation is None:
+        raise BopError(f"no training snapshot shows {sorted(start)}; the reference zone "
+                       f"{zone!r} needs a known free state")
+    return valuation
+
+
+def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: TrainingConfig,
+                   *, slot: str = DEFAULT_SLOT, zone: str = DEFAULT_ZONE, seed: int = 0,
+                   say=None) -> TruckAdaptation:
+    """Steps 1-3 of the module docstring for a learned run with trained skills."""
+    from bop_core.oracle import build_layout
+    from bop_forklift_adapt.training_config import FORKLIFT_PHASES
+
+    if learned.library is None:
+        raise BopError("the learned run has no trained skills; the truck skill builds on "
+                       "the base unload skill (train the skills first)")
+    started = time.perf_counter()
+    scene = truck_scene(learned.scene)
+    demo = record_truck_demonstration(scene, seed=seed, slot=slot)
+    pallet_p, place_p, base_rows = unload_roles(learned)
+    domain = extend_domain(learned.library.domain, pallet_p, place_p)
+    action = domain.action(NEW_OPERATOR)
+    pallet = demo.metadata["entities"][0]
+    binding = {pallet_p: pallet, place_p: slot}
+    base_layout = learned.library.layout(BASE_OPERATOR)
+    new_layout = build_layout(action, action_demonstrations=[demo.actions],
+                              action_names=list(demo.metadata["action_names"]),
+                              rotation_encoding=config.rotation_encoding,
+                              offset_axes=config.offset_axes,
+                              relative_transform=config.relative_transform)
+    identity = {p: p for p in new_layout.entities}
+    uncovered = uncovered_axes(base_rows, demo, binding, identity, prefix=config.pose_prefix)
+    plan = residual_for(base_layout, new_layout, uncovered, identity)
+    n_phases = config.n_phases.get(BASE_OPERATOR, FORKLIFT_PHASES[BASE_OPERATOR])
+    train_residual(action, plan, demo, binding, base_layout, n_phases, config, out_dir,
+                   say=say)
+    skill = load_complementary(out_dir, NEW_OPERATOR, learned.library.automaton(BASE_OPERATOR),
+                               base_layout)
+    places = [e for e in sorted(learned.hints.entities)
+              if e not in {p.id for p in learned.scene.pallets}]
+    extension = TruckSlotExtension.from_reference(slot, zone, places,
+                                                  _reference_valuation(learned, zone))
+    return TruckAdaptation(scene=scene, demonstration=demo, extension=extension, domain=domain,
+                           skill=skill, pallet_parameter=pallet_p, place_parameter=place_p,
+                           train_s=round(time.perf_counter() - started, 2))
+
+
+class TruckStateEvaluator:
+    """The executor's state evaluator in the truck scene: the simulator's true state read
+    through the training snapshots and the slot rule
+    (:meth:`~bop_forklift_adapt.truck_symbols.TruckSlotExtension.valuation`)."""
+
+    def __init__(self, platform, learned: LearnedForklift, extension: TruckSlotExtension):
+        from bop_forklift_adapt.platform import symbolic_state
+
+        self._platform, self._truth, self.extension = platform, symbolic_state, extension
+        graph = learned.asp_graph
+        self.table: dict[frozenset[str], State] = {}
+        for node_id, valuation in learned.abstraction.node_states[graph.name].items():
+            for truth in node_truths(graph, node_id):
+                self.table[truth] = valuation
+        self.last_truth: frozenset[str] | None = None
+
+    def evaluate_state(self) -> frozenset[Atom] | None:
+        truth = frozenset(self._truth(self._platform.simulator, self._platform.thresholds))
+        self.last_truth = truth
+        return self.extension.valuation(truth, self.table)
+
+
+def truck_goal(adaptation: TruckAdaptation, learned: LearnedForklift, pallet: str
+               ) -> State:
+    """The learned goal "``pallet`` on the slot, the forklift there, the rest as at the
+    start" (the cycle goal at the reference zone, lifted to the slot)."""
+    from bop_forklift_adapt.experiments import cycle_truths
+
+    _, goal_truth = cycle_truths(learned, pallet, adaptation.extension.zone)
+    goal = learned.node_state(goal_truth)
+    if goal is None:
+        raise BopError(f"no training snapshot shows {sorted(goal_truth)}")
+    return slot_goal(adaptation.extension, goal, pallet)
+
+
+def truck_cycle_plan(adaptation: TruckAdaptation, learned: LearnedForklift,
+                     pallet: str = "pallet_a") -> tuple[list[str], float]:
+    """The planned load -> navigate -> unload-on-truck cycle from the cycle's start
+    snapshot and the planning time (s)."""
+    ext = adaptation.extension
+    start = _reference_valuation(learned, ext.zone) | ext.slot_free_atoms() | ext.static_atoms()
+    began = time.perf_counter()
+    steps = plan_to_slot(adaptation.domain, [*learned.hints.entities, ext.slot], start,
+                         truck_goal(adaptation, learned, pallet))
+    return steps, time.perf_counter() - began
+
+
+def truck_executor(platform, adaptation: TruckAdaptation, learned: LearnedForklift,
+                   step_limit: int = 2500) -> Executor:
+    """An executor over the extended domain: the learned skills plus the truck skill."""
+    from bop_forklift_adapt.skill_io import entity_labels
+
+    library = learned.library
+    assert library is not None
+    skills = {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name))
+              for name in library.manifest.operators}
+    skills[NEW_OPERATOR] = OperatorSkill(policy=adaptation.skill,
+                                         layout=adaptation.skill.layout)
+    labels = dict(library.manifest.entity_labels)
+    labels[adaptation.extension.slot] = entity_labels(adaptation.scene)[adaptation.extension.slot]
+    return Executor(platform, adaptation.domain, skills, labels,
+                    state_evaluator=TruckStateEvaluator(platform, learned, adaptation.extension),
+                    relation_evaluators=platform.relation_evaluators(),
+                    config=ExecutorConfig(operator_step_limit=step_limit, max_replans=2,
+                                          log_observations=False))
+
+
+class TruckTrial(BaseModel):
+    """One trial of the truck unload: the trial record and what the executor said."""
+
+    model_config = ConfigDict(frozen=True)
+    trial: TrialResult
+    plan: list[str] = []
+    failed_module: str | None = None
+
+
+def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift, trials: int,
+                          seed: int = 0, *, pallet: str = "pallet_a",
+                          distribution: ResetDistribution | None = None,
+                          step_limit: int = 1500, progress=None
+                          ) -> tuple[EvaluationSummary, list[TruckTrial]]:
+    """``trials`` runs of the new operator: classical load, navigation to a pose drawn
+    around the slot's approach (``distribution``, default sigma 0.15 m / 3 deg), then
+    the executor plans from the recognised state to :func:`truck_goal` and runs the skills.
+    Strong / soft as in :mod:`~bop_forklift_adapt.sim.success`."""
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+    from bop_forklift_adapt.sim.success import judge
+
+    say = progress or (lambda _m: None)
+    dist = distribution or ResetDistribution(sigma_xy=0.15, sigma_theta=math.radians(3.0),
+                                             half_extent_x=0.3, half_extent_y=0.3,
+                                             max_heading=math.radians(6.0))
+    slot = adaptation.extension.slot
+    goal = truck_goal(adaptation, learned, pallet)
+    platform = ForkliftExecutionPlatform(adaptation.scene)
+    executor = truck_executor(platform, adaptation, learned, step_limit)
+    start = platform.start
+    rows: list[TruckTrial] = []
+    for index, offset in enumerate(dist.sample_offsets(trials, seed)):
+        began = time.perf_counter()
+        platform.reset(seed=seed * 1000 + index, start=start)
+        sim = platform.simulator
+        tip_offset = tuple(float(v) for v in offset)
+        outcome, plan, module, failure = None, [], None, ""
+        try:
+            load_and_approach_slot(sim, pallet, slot, tip_offset=tip_offset)
+            reached = True
+        except ControlError as exc:
+            reached, failure = False, f"setup: {exc}"
+        setup_s = time.perf_counter() - began
+        began = time.perf_counter()
+        tip = tuple(float(v) for v in sim.fork_tip()[:3])
+        if reached:
+            platform.pallet_perception.restart()
+            platform.settle()
+            sim.contacts.reset()
+            try:
+                result = executor.run(goal, name=f"truck_{index}")
+                plan = result.plans[0] if result.plans else []
+                module, success = result.failed_module, result.success
+                reasons = () if success else (f"{module}: {result.reason}",)
+            except BopError as exc:
+                module, success, reasons = "perception", False, (f"perception: {exc}",)
+            unload = sim.unload_outcome(pallet, slot)
+            outcome = judge(unload.done and success, sim.contacts.max_force,
+                            unload.displacement_m, extra_reasons=reasons)
+            failure = "; ".join(outcome.reasons)
+        rows.append(TruckTrial(trial=TrialResult(
+            index=index, reset_tip=tip, reached=reached, outcome=outcome, failure=failure,
+            navigation_s=setup_s, skill_s=time.perf_counter() - began),
+            plan=plan, failed_module=module))
+        trial = rows[-1].trial
+        say(f"truck trial {index + 1}/{trials}: " + ("strong" if trial.strong else "soft"
+            if trial.soft else f"failed ({failure[:140]})"))
+    return EvaluationSummary(trials=tuple(r.trial for r in rows)), rows

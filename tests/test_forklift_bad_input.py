@@ -1,0 +1,162 @@
+"""Bad input through the Executor on the simulated forklift: an unreachable goal, a pallet
+moved after it was mapped, the detector dropping out mid-skill.
+
+The skill is a replay SkillPolicy (a recorded load demonstration's control references),
+so the runs are deterministic and need no training; what is tested is the platform side:
+which module the outcome blames, that nothing (or nothing more) is sent, and that the
+platform is stopped. The robot's own view is used: no simulator truth as state
+evaluator (``check_states=False``), so only perception can notice the faults.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from bop_forklift_adapt.bad_input import (
+    CommandCounter,
+    disable_detector,
+    inject_after,
+    move_pallet,
+    run_scenario,
+    table,
+)
+from bop_forklift_adapt.control.reference import REFERENCE_NAMES
+from bop_forklift_adapt.demonstrations import (
+    EpisodePlan,
+    OperatorVariability,
+    record_episode,
+    start_pose_at,
+    yard_scene,
+)
+from bop_forklift_adapt.perception_watchdog import PerceptionWatchdog, WatchdogConfig
+from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+from bop_forklift_adapt.sim.actuators import ForkState
+from bop_forklift_adapt.sim.simulator import ForkliftSimulator
+from bop_forklift_adapt.sim.vehicle import VehicleState
+from bop_forklift_adapt.skill_io import scene_places
+from bop_forklift_adapt.world import SceneSpec, default_scene
+
+from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
+from bop_core.oracle import build_layout, reduce_action
+from bop_core.planning.pddl_io import parse_domain
+
+DOMAIN = parse_domain("""(define (domain forklift) (:requirements :strips)
+  (:predicates (forklift_at ?l) (at ?p ?l) (loaded_pallet ?p) (misplaced ?p))
+  (:action load_pallet :parameters (?p ?l)
+    :precondition (and (forklift_at ?l) (at ?p ?l))
+    :effect (and (loaded_pallet ?p) (not (at ?p ?l)))))""")
+PLAN = EpisodePlan(arrangement={"pallet_a": "site_pallet_a", "pallet_b": "zone_2"},
+                   pallet="pallet_a", target="zone_1", start="site_pallet_b")
+
+
+class ReplaySkill:
+    """Replays recorded (reduced) actions; terminates after the last."""
+
+    def __init__(self, actions: np.ndarray):
+        self.actions = np.asarray(actions, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self.step = 0
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        action = self.actions[min(self.step, len(self.actions) - 1)]
+        self.step += 1
+        return action
+
+    def termination(self, history: np.ndarray) -> float:
+        return float(self.step >= len(self.actions))
+
+
+@pytest.fixture(scope="module")
+def load_demo():
+    rng = np.random.default_rng(6)
+    v = OperatorVariability()
+    scene = yard_scene(default_scene(), PLAN.arrangement, rng, v)
+    sim = ForkliftSimulator(scene)
+    sim.reset(seed=1, start=start_pose_at(scene_places(scene)[PLAN.start], rng, v,
+                                          sim.config.forks))
+    demos = record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
+    return next(d for d in demos if d.ground_truth["skill"] == "load_pallet")
+
+
+def _setup(load_demo, watchdog: bool = True):
+    """Platform at the load demo's start with the map built, executor with the replay."""
+    platform = ForkliftExecutionPlatform(scene=SceneSpec.model_validate(
+        load_demo.metadata["scene"]))
+    truth = load_demo.start.metadata["truth"]
+    platform.reset(seed=2, start=VehicleState(**truth["vehicle"]),
+                   forks=ForkState(**truth["forks"]))
+    platform.settle(3)
+    if watchdog:
+        PerceptionWatchdog.install(platform, WatchdogConfig())
+    layout = build_layout(DOMAIN.action("load_pallet"), action_demonstrations=[
+        load_demo.actions], action_names=REFERENCE_NAMES)
+    skill = ReplaySkill(reduce_action(layout, load_demo.actions))
+    executor = Executor(platform, DOMAIN, {"load_pallet": OperatorSkill(skill, layout)},
+                        load_demo.metadata["entity_labels"],
+                        relation_evaluators=platform.relation_evaluators(),
+                        config=ExecutorConfig(check_states=False, log_observations=False))
+    state = platform.evaluate_state()  # what the map shows: taken before any fault
+    return platform, executor, state
+
+
+def test_unreachable_goal_fails_in_planning_and_sends_nothing(load_demo):
+    platform, executor, state = _setup(load_demo)
+    # the domain can load a pallet but never set one down: no plan reaches this goal
+    row = run_scenario("unreachable goal", executor, ["(at pallet_a zone_1)"],
+                       initial_state=state)
+    assert row.failed_module == "planning" and not row.success
+    assert "plan" in row.reason.lower() or "unsolvable" in row.reason.lower()
+    assert row.commands == 0 and row.stopped and platform.stop_calls == 1
+
+
+def test_the_replay_loads_when_nothing_is_wrong(load_demo):
+    platform, executor, state = _setup(load_demo)
+    row = run_scenario("nominal", executor, ["(loaded_pallet pallet_a)"], initial_state=state)
+    assert row.success, row.reason
+    assert platform.simulator.pallet("pallet_a").carried and row.stopped
+    assert not platform.perception.events, "no false alarm on a normal load"
+
+
+def test_moved_pallet_is_caught_by_the_watchdog(load_demo):
+    platform, executor, state = _setup(load_demo)
+    move_pallet(platform.simulator, "pallet_a", 0.0, 1.5)
+    row = run_scenario("pallet moved", executor, ["(loaded_pallet pallet_a)"],
+                       initial_state=state)
+    assert row.failed_module == "perception" and not row.success
+    assert "stale map" in row.reason and row.stopped
+    assert 0 < row.commands < len(load_demo.actions)
+    assert not platform.simulator.pallet("pallet_a").carried
+
+
+def test_moved_pallet_without_watchdog_is_a_silent_failure(load_demo):
+    """Why the watchdog exists: the map keeps the old pose and the open-loop run
+    'succeeds' while the forks miss the pallet."""
+    platform, executor, state = _setup(load_demo, watchdog=False)
+    move_pallet(platform.simulator, "pallet_a", 0.0, 1.5)
+    row = run_scenario("pallet moved", executor, ["(loaded_pallet pallet_a)"],
+                       initial_state=state)
+    assert row.success and not platform.simulator.pallet("pallet_a").carried
+
+
+def test_detector_dropout_mid_skill_stops_the_run(load_demo):
+    platform, executor, state = _setup(load_demo)
+    # after 5 periods of the approach, while the pallet is in the camera's view
+    counter = inject_after(platform, 5, disable_detector)
+    row = run_scenario("detector dropout", executor, ["(loaded_pallet pallet_a)"],
+                       initial_state=state, counter=counter)
+    assert counter.fault_time is not None
+    assert row.failed_module == "perception" and "dropout" in row.reason
+    assert row.stopped and 5 < row.commands <= 5 + WatchdogConfig().dropout_periods + 1
+    text = table([row])
+    assert "detector dropout" in text and "perception" in text
+
+
+def test_command_counter_restores_apply(load_demo):
+    platform, _, _ = _setup(load_demo, watchdog=False)
+    counter = CommandCounter(platform)
+    platform.apply(np.zeros(5))
+    counter.remove()
+    platform.apply(np.zeros(5))
+    assert counter.count == 1
