@@ -13,13 +13,13 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from bop_core.cli import main
-from bop_core.planning.pddl_io import parse_domain
 from bop_forklift_adapt.pipeline import (
     entity_refined_bisimulation,
     load_learned,
 )
+
+from bop_core.cli import main
+from bop_core.planning.pddl_io import parse_domain
 
 
 @pytest.fixture(scope="module")
