@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bop_core.errors import PDDLError
-from bop_core.graph.io import atomic_write_text
+from bop_core.fileio import atomic_write_text
 from bop_core.planning.model import Action, Atom, Domain, Predicate, Problem, State
 
 __all__ = [
