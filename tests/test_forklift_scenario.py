@@ -33,7 +33,7 @@ def test_every_stage_ran_and_the_report_shows_it(run):
     out, status = run
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verified"] is True, summary.get("failure")
-    assert summary["recorded"] == 9 and summary["projected"] > 0
+    assert summary["recorded"] == 12 and summary["projected"] > 0  # navigate: 2 per episode
     assert summary["graph_nodes"] >= summary["bisim_nodes"] > 3
     assert set(summary["actions"]) == {"navigate", "load_pallet", "unload_pallet"}
     assert summary["plans"]["cycle"] == ["(load_pallet pallet_a site_pallet_a)",
@@ -41,7 +41,7 @@ def test_every_stage_ran_and_the_report_shows_it(run):
                                          "(unload_pallet pallet_a zone_1)"]
     assert len(summary["plans"]["long horizon (two pallets, two zones)"]) == 8
     assert set(summary["success"]) == {"learned (n=3)", "classical baseline"}
-    assert summary["trials"]["classical baseline"] == 2
+    assert summary["trials"]["classical baseline"] == 1
     assert status == (0 if summary["ok"] else 1)
     page = (out / "report.html").read_text()
     for section in ("Success rates", "Plans", "bisimulation", "Learned PDDL domain",

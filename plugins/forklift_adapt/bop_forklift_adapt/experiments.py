@@ -182,16 +182,30 @@ def long_horizon_truths(learned: LearnedForklift, targets: Sequence[str] = ("zon
     snapshot the user picks; a place other than the first pallet's site when one was
     observed, so the task needs all eight operators); goal: the k-th pallet at
     ``targets[k]``, the forklift at the last target."""
+    import networkx as nx
+
+    graph = learned.asp_graph
     pallets = [p.id for p in learned.scene.pallets]
     sites = {f"(at {p} site_{p})" for p in pallets}
-    observed = sorted({truth for n in learned.asp_graph.nodes
-                       for truth in node_truths(learned.asp_graph, n)}, key=sorted)
-    starts = [t for t in observed if sites <= t and len(t) == len(sites) + 1
-              and any(a.startswith("(forklift_at ") for a in t)]
-    away = [t for t in starts if f"(forklift_at site_{pallets[0]})" not in t]
-    start = (away or starts or [frozenset(sites | {f"(forklift_at site_{pallets[0]})"})])[0]
     goal = {f"(at {p} {t})" for p, t in zip(pallets, targets, strict=False)}
     goal.add(f"(forklift_at {targets[min(len(pallets), len(targets)) - 1]})")
+    walks = nx.DiGraph()
+    walks.add_nodes_from(graph.nodes)
+    walks.add_edges_from((e.source, e.target) for e in graph.edges)
+    goal_nodes = {n for n in graph.nodes if frozenset(goal) in node_truths(graph, n)}
+    reaching = set().union(*(nx.ancestors(walks, n) for n in goal_nodes)) if goal_nodes \
+        else set()
+    starts = []
+    for n in sorted(graph.nodes):
+        for truth in node_truths(graph, n):
+            if sites <= truth and len(truth) == len(sites) + 1 and \
+                    any(a.startswith("(forklift_at ") for a in truth):
+                # prefer snapshots the demonstrations connect to the goal, then the forklift
+                # away from the first pallet (all eight operators needed)
+                away = f"(forklift_at site_{pallets[0]})" not in truth
+                starts.append((n not in reaching, not away, sorted(truth), truth))
+    start = min(starts)[3] if starts else frozenset(
+        sites | {f"(forklift_at site_{pallets[0]})"})
     return frozenset(start), frozenset(goal)
 
 

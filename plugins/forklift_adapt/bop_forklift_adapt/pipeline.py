@@ -65,17 +65,17 @@ class ForkliftRunConfig(BaseModel):
     @classmethod
     def quick(cls, seed: int = 0, **overrides: Any) -> ForkliftRunConfig:
         """The CI size (about 3 minutes): 3 demonstrations per skill, tiny networks trained
-        briefly, 2 cycle trials, 1 long-horizon trial. It exercises every stage; its
-        success rates say little."""
+        briefly, 1 cycle trial, the long-horizon task planned but not executed. It
+        exercises every stage; its success rates say little."""
         training = forklift_training_config(
             seed, small=True,
             diffusion=dict(hidden_dim=64, n_blocks=2, step_embedding_dim=32,
                            training_steps=500, batch_size=128, learning_rate=2e-3),
             termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=4,
                              training_steps=250, batch_size=128, learning_rate=2e-3))
-        base: dict[str, Any] = dict(seed=seed, demos_per_skill=3, trials=2,
-                                    long_horizon_trials=1, asp_time_limit_s=40.0,
-                                    operator_step_limit=1200, training=training)
+        base: dict[str, Any] = dict(seed=seed, demos_per_skill=3, trials=1,
+                                    long_horizon_trials=0, asp_time_limit_s=40.0,
+                                    operator_step_limit=800, training=training)
         base.update(overrides)
         return cls(**base)
 

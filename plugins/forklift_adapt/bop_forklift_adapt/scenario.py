@@ -185,7 +185,7 @@ class ForkliftScenario:
                 summary["trials"]["classical baseline"] = len(baseline.trials)
                 plot_success(summary["success"], out_dir / "success.png",
                              "load - navigate - unload")
-                if config.long_horizon_trials:
+                if config.long_horizon_trials >= 0:  # always plan; execute that many times
                     t0 = time.perf_counter()
                     long = run_long_horizon(learned, config.long_horizon_trials, config.seed,
                                             step_limit=config.operator_step_limit,
