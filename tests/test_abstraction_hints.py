@@ -144,7 +144,7 @@ def test_typed_hints_fix_parameter_types_and_learn_the_yard():
         (ids["unload_pallet"], 1): "pallet", (ids["unload_pallet"], 2): "place"}
     # a partial graph: only the walk pallet a -> z, then b -> sa ... is observed
     walk = graph.model_copy(update={"edges": graph.edges[::3]})
-    abstraction = ASPAbstractionSolver(threads=2).solve([walk], time_limit_s=60,
+    abstraction = ASPAbstractionSolver(threads=2).solve([walk], time_limit_s=15,
                                                         assume_complete=False,
                                                         hints={"yard": typed})
     kinds = typed.types
