@@ -53,8 +53,8 @@ class ForkliftRunConfig(BaseModel):
     seed: int = 0
     demos_per_skill: int = Field(10, ge=1)
     trials: int = Field(20, ge=1)
-    long_horizon_trials: int = Field(5, ge=0)
-    asp_time_limit_s: float = Field(300.0, gt=0)
+    long_horizon_trials: int = Field(3, ge=0)
+    asp_time_limit_s: float = Field(180.0, gt=0)
     annotator: str = "reference"
     annotator_options: dict[str, Any] = {}
     review_threshold: float = Field(0.6, ge=0.0, le=1.0)

@@ -9,8 +9,8 @@ after bisimulation, the PDDL domain, the plans, the success table and plot, the 
 arrow plot (paper Fig. 7: blue strong success, red failure) and the timings;
 ``RUN/summary.json`` has the same figures.
 
-Default size: 10 demonstrations per skill, 20 cycle trials, 5 long-horizon trials (about
-20 minutes on 2 CPU cores); ``--quick``: 3 per skill, 3 trials, 1 long-horizon trial.
+Default size: 10 demonstrations per skill, 20 cycle trials, 3 long-horizon trials (about
+20 minutes on 2 CPU cores); ``--quick``: 3 per skill, 1 trial, the long horizon planned only.
 """
 
 from __future__ import annotations
