@@ -390,16 +390,20 @@ class Executor:
         """
         from bop_core.planning.problems import atoms_from_text
 
-        goal_atoms = atoms_from_text(goal, "goal")
-        if initial_state is not None:
-            state = atoms_from_text(initial_state, "initial state")
-        else:
-            observed = self._evaluate()
-            if observed is None:
-                raise ExecutionError("no initial state given and the state evaluator cannot "
-                                     "recognise the scene; pass initial_state")
-            state = observed
-        objects = self._check_task(state, goal_atoms)
+        try:
+            goal_atoms = atoms_from_text(goal, "goal")
+            if initial_state is not None:
+                state = atoms_from_text(initial_state, "initial state")
+            else:
+                observed = self._evaluate()
+                if observed is None:
+                    raise ExecutionError("no initial state given and the state evaluator "
+                                         "cannot recognise the scene; pass initial_state")
+                state = observed
+            objects = self._check_task(state, goal_atoms)
+        except BopError:
+            self.platform.stop()  # refused before the first command: still leave it safe
+            raise
         started = time.perf_counter()
         log = ExecutionLog(self.run_dir)
         outcome = ExecutionOutcome(success=False, reason="not finished")
@@ -482,6 +486,13 @@ class Executor:
             if observed is not None:
                 log.write("check", expected=state, observed=observed, mismatch=False)
             if goal <= state:
+                if observed is None and self.state_evaluator is not None and \
+                        self.config.check_states and outcome.operators:
+                    # the evaluator can tell states apart but does not recognise this one:
+                    # the skills ended somewhere no training snapshot shows
+                    return self._fail(outcome, "skill", "the final state is not recognised "
+                                      "by the state evaluator; the goal is not confirmed",
+                                      state)
                 outcome.success = True
                 outcome.final_state = sorted(str(a) for a in state)
                 return outcome

@@ -17,8 +17,10 @@ from bop_forklift_adapt.bad_input import (
     disable_detector,
     inject_after,
     move_pallet,
+    relaxed_reachable,
     run_scenario,
     table,
+    unreachable_goal,
 )
 from bop_forklift_adapt.control.reference import REFERENCE_NAMES
 from bop_forklift_adapt.demonstrations import (
@@ -38,6 +40,7 @@ from bop_forklift_adapt.world import SceneSpec, default_scene
 
 from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 from bop_core.oracle import build_layout, reduce_action
+from bop_core.planning.model import Atom
 from bop_core.planning.pddl_io import parse_domain
 
 DOMAIN = parse_domain("""(define (domain forklift) (:requirements :strips)
@@ -160,3 +163,17 @@ def test_command_counter_restores_apply(load_demo):
     counter.remove()
     platform.apply(np.zeros(5))
     assert counter.count == 1
+
+
+def test_unreachable_goal_is_built_from_relaxed_reachability(load_demo):
+    state = frozenset({Atom("forklift_at", ("site_pallet_a",)),
+                       Atom("at", ("pallet_a", "site_pallet_a"))})
+    objects = ["pallet_a", "site_pallet_a"]
+    reached = relaxed_reachable(DOMAIN, objects, state)
+    assert Atom("loaded_pallet", ("pallet_a",)) in reached
+    goal = unreachable_goal(DOMAIN, objects, state, {Atom("loaded_pallet", ("pallet_a",))})
+    extra = goal - {Atom("loaded_pallet", ("pallet_a",))}
+    assert len(extra) == 1 and not extra <= reached
+    platform, executor, start = _setup(load_demo, watchdog=False)
+    row = run_scenario("unreachable goal", executor, goal, initial_state=start)
+    assert row.failed_module == "planning" and row.commands == 0 and row.stopped

@@ -3,9 +3,12 @@
 Three faults, each injected into a :class:`~bop_forklift_adapt.platform.ForkliftExecutionPlatform`
 run by a :class:`~bop_core.executor.Executor` (learned skills or scripted replays):
 
-- ``unreachable goal`` (:func:`impossible_goal` builds one for a learned run): the
+- ``unreachable goal`` (:func:`unreachable_goal`: the task's goal plus an atom that no
+  action can make true from the start, found by delete-relaxed reachability): the
   planner proves there is no plan; the executor reports module ``"planning"`` and the
-  platform receives no command;
+  platform receives no command. (:func:`two_pallets_one_zone` is the physically
+  impossible goal of a learned run; whether its planner refuses it depends on how the
+  learned predicates encode "on the zone".)
 - ``pallet moved`` (:func:`move_pallet`): after the map was built a pallet is moved in
   the simulator. The executor is given the state the map shows; the
   :class:`~bop_forklift_adapt.perception_watchdog.PerceptionWatchdog` finds the mapped
@@ -20,14 +23,16 @@ the table of ``benchmarks/forklift_bad_input.py``).
 
 from __future__ import annotations
 
+import itertools
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from bop_core.errors import BopError
-from bop_core.planning.model import Atom, State
+from bop_core.executor import bind_atoms
+from bop_core.planning.model import Atom, Domain, State
 
 
 class ScenarioResult(BaseModel):
@@ -93,10 +98,12 @@ def disable_detector(platform) -> None:
                                                                  "max_range": 0.0})
 
 
-def impossible_goal(learned, pallets: Iterable[str] = ("pallet_a", "pallet_b"),
-                    zone: str = "zone_1") -> State:
-    """A learned goal no plan reaches: the union of the valuations of two training
-    snapshots that put *different* pallets on the same zone (only one fits)."""
+def two_pallets_one_zone(learned, pallets: Iterable[str] = ("pallet_a", "pallet_b"),
+                         zone: str = "zone_1") -> State:
+    """The learned goal "different pallets on the same zone": the union of the valuations
+    of two training snapshots that each put one of them there. Physically impossible,
+    but a learned domain that expresses "on the zone" by *deleting* atoms cannot say so
+    with positive goal atoms (the planner may then find a plan)."""
     parts = []
     ids = [p.id for p in learned.scene.pallets]
     for pallet in pallets:
@@ -107,6 +114,40 @@ def impossible_goal(learned, pallets: Iterable[str] = ("pallet_a", "pallet_b"),
             raise BopError(f"no training snapshot shows {sorted(truth)}")
         parts.append(state)
     return frozenset().union(*parts)
+
+
+def relaxed_reachable(domain: Domain, objects: Sequence[str], state: Iterable[Atom]
+                      ) -> frozenset[Atom]:
+    """Every atom reachable from ``state`` when deletes are ignored (an over-approximation
+    of what any plan can make true)."""
+    reached = set(state)
+    grounded = [(action, binding) for action in domain.actions
+                for _, binding in action.groundings(objects)]
+    changed = True
+    while changed:
+        changed = False
+        for action, binding in grounded:
+            if bind_atoms(action.preconditions, binding) <= reached:
+                new = bind_atoms(action.add_effects, binding) - reached
+                if new:
+                    reached |= new
+                    changed = True
+    return frozenset(reached)
+
+
+def unreachable_goal(domain: Domain, objects: Sequence[str], state: Iterable[Atom],
+                     goal: Iterable[Atom] = ()) -> State:
+    """``goal`` plus the first ground atom (predicates of ``domain`` over ``objects``, in
+    sorted order) that no plan from ``state`` can make true (:func:`relaxed_reachable`).
+    Raises :class:`~bop_core.errors.BopError` when every atom is reachable."""
+    reached = relaxed_reachable(domain, objects, state)
+    for predicate in sorted(domain.predicates, key=lambda p: p.name):
+        for args in itertools.product(sorted(objects), repeat=predicate.arity):
+            atom = Atom(predicate.name, tuple(args))
+            if atom not in reached:
+                return frozenset(goal) | {atom}
+    raise BopError(f"every atom of domain {domain.name!r} is reachable from the state; "
+                   "no unreachable goal can be built from them")
 
 
 def run_scenario(name: str, executor, goal: Iterable[Atom | str], *,
@@ -136,9 +177,9 @@ def run_scenario(name: str, executor, goal: Iterable[Atom | str], *,
 def table(rows: Iterable[ScenarioResult]) -> str:
     """The rows as a plain-text table (scenario, failed module, reason, stopped)."""
     rows = list(rows)
-    lines = [f"{'scenario':<18} {'failed module':<14} {'stopped':<8} {'commands':>8}  reason"]
+    lines = [f"{'scenario':<22} {'failed module':<14} {'stopped':<8} {'commands':>8}  reason"]
     for r in rows:
         module = r.failed_module or ("-" if r.success else "?")
-        lines.append(f"{r.scenario:<18} {module:<14} {str(r.stopped):<8} {r.commands:>8}  "
+        lines.append(f"{r.scenario:<22} {module:<14} {str(r.stopped):<8} {r.commands:>8}  "
                      f"{r.reason[:150]}")
     return "\n".join(lines)

@@ -18,9 +18,15 @@ the base layout count as covered (they are what the base steers by). The residua
 commands the action dims along the uncovered axes (``d<axis>``: ``dz``, the fork lift).
 
 **Training** (:func:`train_residual`). One skill automaton on the residual layout from
-the single demonstration: the same number of phases as the base automaton (change
-points of the demonstration), a diffusion sub-policy ``residual obs -> residual action``
-and a termination predictor per phase, written by :func:`bop_core.training.train_operator`.
+the single demonstration, with as many phases as the base automaton: a diffusion
+sub-policy ``residual obs -> residual action`` and a termination predictor per phase,
+written by :func:`bop_core.training.train_operator`. The phases are cut where the
+residual dims start or stop moving (:func:`activity_breakpoints`: the first ``J - 1``
+such changes, ``|a| > act_tolerance``); for the truck: raise the forks to the bed |
+hold them while driving in | lower and hold. The change points of the whole control
+reference would cut the long lift ramp in the middle, and a policy that only sees the
+relative height cannot tell "hold while driving in" from "lower" within one phase.
+(Fallback when the residual dims change less often: the core's change points.)
 
 **Combination at run time** (:class:`ComplementarySkill`). The executor builds the
 full observation (the base layout's fields under the new operator's name). In phase
@@ -28,11 +34,13 @@ full observation (the base layout's fields under the new operator's name). In ph
 it, and the residual sub-policy ``j`` computes the residual dims from the residual
 slice of it. The sent reference is the base one with the residual dims *replaced*
 (not added): for the truck, the base steers, drives and shifts and the residual
-policy sets ``dz``. A phase ends when every automaton that *acts* in it has fired its
-termination at least once (each latches). An automaton acts in phase ``j`` when its
-action dims move (``|a| > act_tolerance``) in that phase of the new demonstration: the
-lift-only part of the truck unload is judged by the residual, the driving by the base,
-and phases with both by both. The phase step limit is the larger of the two.
+policy sets ``dz``. Phases are synchronised (a barrier): both automata leave phase
+``j`` together, when every *judge* of the phase has fired its termination at least once
+(each latches). An automaton judges phase ``j`` when its own action dims still move in
+the last ``end_window`` steps of that phase of the new demonstration (it can see the
+phase end): the lift ramp's end is judged by the residual, the end of driving in and of
+the retract by the base. A phase nobody judges is judged by the base. The phase step
+limit is the larger of the two automata's.
 """
 
 from __future__ import annotations
@@ -177,14 +185,32 @@ class ComplementarySpec(BaseModel):
     demonstration: str
 
 
+def activity_breakpoints(actions: np.ndarray, n_phases: int, act_tolerance: float = 0.02,
+                         min_size: int = 5) -> list[int] | None:
+    """The first ``n_phases - 1`` samples where ``actions`` (T, k) switch between moving
+    (some ``|a| > act_tolerance``) and still, each phase at least ``min_size`` long;
+    None when there are fewer such switches."""
+    moving = (np.abs(np.asarray(actions, dtype=float)) > act_tolerance).any(axis=1)
+    switches = [t for t in range(1, len(moving)) if moving[t] != moving[t - 1]]
+    chosen: list[int] = []
+    for t in switches:
+        if t - (chosen[-1] if chosen else 0) >= min_size and len(moving) - t >= min_size:
+            chosen.append(t)
+        if len(chosen) == n_phases - 1:
+            return chosen
+    return None if n_phases > 1 else []
+
+
 def phase_judges(demo: Demonstration, breakpoints: Sequence[int], residual_dims: Sequence[int],
-                 base_dims: Sequence[int], act_tolerance: float = 0.02) -> list[list[Judge]]:
-    """Per phase, which automata act in it in the demonstration (module docstring)."""
+                 base_dims: Sequence[int], act_tolerance: float = 0.02,
+                 end_window: int = 10) -> list[list[Judge]]:
+    """Per phase, the automata whose dims move in its last ``end_window`` steps of the
+    demonstration (module docstring)."""
     bounds = [0, *breakpoints, len(demo.actions)]
     out = []
     other = [d for d in base_dims if d not in residual_dims]
     for start, end in zip(bounds[:-1], bounds[1:], strict=True):
-        rows = np.abs(np.asarray(demo.actions[start:end], dtype=float))
+        rows = np.abs(np.asarray(demo.actions[max(start, end - end_window):end], dtype=float))
         judges = []
         if other and (rows[:, other] > act_tolerance).any():
             judges.append("base")
@@ -192,6 +218,24 @@ def phase_judges(demo: Demonstration, breakpoints: Sequence[int], residual_dims:
             judges.append("residual")
         out.append(judges or ["base"])
     return out
+
+
+def residual_segmentation(demo: Demonstration, plan: ResidualPlan, n_phases: int,
+                          config: TrainingConfig, act_tolerance: float = 0.02):
+    """The residual automaton's phases (module docstring) as a core SkillSegmentation."""
+    from bop_core.segmentation import Segmentation, SkillSegmentation, segment_skill
+
+    cuts = activity_breakpoints(np.asarray(demo.actions)[:, list(plan.action_dims)], n_phases,
+                                act_tolerance, config.segmentation.min_size)
+    if cuts is None:
+        return segment_skill([demo], config.segmentation, n_phases=n_phases)
+    times = np.asarray(demo.times, dtype=float)
+    segmentation = Segmentation(demonstration_id=demo.id, n_samples=len(demo.actions),
+                                breakpoints=tuple(cuts),
+                                breakpoint_times=tuple(float(times[b]) for b in cuts),
+                                signal="residual activity")
+    return SkillSegmentation(n_phases=n_phases, detected_phases={demo.id: n_phases},
+                             segmentations=[segmentation])
 
 
 @contextmanager
@@ -226,12 +270,11 @@ def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
     """Train the residual automaton of ``action`` from the single ``demo`` under
     ``out_dir/<operator>/`` and write :data:`SPEC_FILE` and the executor's layout there.
     Re-running with the same inputs skips the trained phases."""
-    from bop_core.segmentation import segment_skill
     from bop_core.training import PreparedOperator, demonstration_observations, train_operator
 
     observations = demonstration_observations(demo, plan.layout, binding, config)
     actions = reduce_action(plan.layout, demo.actions)
-    segmentation = segment_skill([demo], config.segmentation, n_phases=n_phases)
+    segmentation = residual_segmentation(demo, plan, n_phases, config)
     breakpoints = list(segmentation.segmentations[0].breakpoints)
     prepared = PreparedOperator(
         action=action, layout=plan.layout, demonstrations=[demo.id],

@@ -186,3 +186,59 @@ class PerceptionWatchdog:
     def _raise(self, message: str) -> None:
         self.events.append(message)
         raise PerceptionError(message)
+
+
+class ReleasedPalletMemory:
+    """Object permanence for a pallet the forks just set down.
+
+    :class:`~bop_forklift_adapt.platform.YardPerception` reports a carried pallet where
+    the forks hold it and a resting one once the map has confirmed it, so a pallet just
+    released (e.g. on the truck bed, seen by the camera late or from below) has no pose
+    for a few periods or longer, and the executor's oracle stops the skill in the middle
+    of its last phase. This wrapper keeps reporting a released pallet at its last pose on
+    the forks (world frame, the estimate the robot had when it let go) until the map
+    reports it again under its name, for at most ``hold_s`` seconds. Whether the forks
+    carry a pallet is read from the simulator (the load sensor of a real forklift).
+    """
+
+    def __init__(self, platform, hold_s: float = 30.0):
+        self.platform = platform
+        self.inner = platform.perception
+        self.hold_s = hold_s
+        self.reset()
+
+    @classmethod
+    def install(cls, platform, hold_s: float = 30.0) -> ReleasedPalletMemory:
+        """Wrap ``platform.perception`` and put the memory in its place."""
+        memory = cls(platform, hold_s)
+        platform.perception = memory
+        return memory
+
+    def reset(self) -> None:
+        """Forget held pallets (call after a platform reset)."""
+        self._on_forks: dict[str, PoseEstimate] = {}
+        self._held: dict[str, tuple[PoseEstimate, float]] = {}
+
+    def pallets(self) -> list[PoseEstimate]:
+        sim = self.platform.simulator
+        estimates = list(self.inner.pallets())
+        names = {e.track_id for e in estimates}
+        carried = {b.id for b in sim.pallets if b.carried}
+        for pallet, estimate in self._on_forks.items():
+            if pallet not in carried:
+                self._held[pallet] = (estimate, sim.time + self.hold_s)
+        self._on_forks = {e.track_id: e for e in estimates if e.track_id in carried}
+        out = estimates
+        for pallet, (estimate, until) in list(self._held.items()):
+            if pallet in names or pallet in carried or sim.time > until:
+                del self._held[pallet]
+                continue
+            out.append(estimate.model_copy(update={"timestamp": sim.time}))
+        return out
+
+    def places(self) -> list[PoseEstimate]:
+        return self.inner.places()
+
+    def observe(self) -> list[PoseEstimate]:
+        """Pallets (with the held ones) then places, as the wrapped perception."""
+        return self.pallets() + self.places()

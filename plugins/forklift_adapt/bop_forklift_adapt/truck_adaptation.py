@@ -180,6 +180,7 @@ class TruckAdaptation:
     pallet_parameter: str
     place_parameter: str
     train_s: float
+    skill_dir: Path | None = None
 
 
 def _reference_valuation(learned: LearnedForklift, zone: str) -> State:
@@ -198,7 +199,7 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
                    *, slot: str = DEFAULT_SLOT, zone: str = DEFAULT_ZONE, seed: int = 0,
                    say=None) -> TruckAdaptation:
     """Steps 1-3 of the module docstring for a learned run with trained skills."""
-    from bop_core.oracle import build_layout
+    from bop_core.oracle import ObservationLayout, active_action_dimensions
     from bop_forklift_adapt.training_config import FORKLIFT_PHASES
 
     if learned.library is None:
@@ -213,11 +214,11 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
     pallet = demo.metadata["entities"][0]
     binding = {pallet_p: pallet, place_p: slot}
     base_layout = learned.library.layout(BASE_OPERATOR)
-    new_layout = build_layout(action, action_demonstrations=[demo.actions],
-                              action_names=list(demo.metadata["action_names"]),
-                              rotation_encoding=config.rotation_encoding,
-                              offset_axes=config.offset_axes,
-                              relative_transform=config.relative_transform)
+    # the operator is a copy of the base schema: its oracle layout is the base layout
+    # under the new name, with the action dims the new demonstration uses
+    new_layout = ObservationLayout.model_validate({
+        **base_layout.model_dump(), "operator": NEW_OPERATOR,
+        "active_action_dims": active_action_dimensions([demo.actions])})
     identity = {p: p for p in new_layout.entities}
     uncovered = uncovered_axes(base_rows, demo, binding, identity, prefix=config.pose_prefix)
     plan = residual_for(base_layout, new_layout, uncovered, identity)
@@ -232,7 +233,53 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
                                                   _reference_valuation(learned, zone))
     return TruckAdaptation(scene=scene, demonstration=demo, extension=extension, domain=domain,
                            skill=skill, pallet_parameter=pallet_p, place_parameter=place_p,
-                           train_s=round(time.perf_counter() - started, 2))
+                           train_s=round(time.perf_counter() - started, 2),
+                           skill_dir=Path(out_dir) / NEW_OPERATOR)
+
+
+class _PhaseReplay:
+    """Replays one phase of a demonstration (reduced actions), then holds still; its
+    termination fires once the replay is used up."""
+
+    def __init__(self, actions: np.ndarray):
+        self.actions = np.asarray(actions, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self.step = 0
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        row = self.actions[self.step] if self.step < len(self.actions) else \
+            np.zeros(self.actions.shape[1])
+        self.step += 1
+        return row
+
+    def termination(self, history: np.ndarray) -> float:
+        return float(self.step >= len(self.actions))
+
+
+def replayed_base_skill(adaptation: TruckAdaptation) -> ComplementarySkill:
+    """The truck skill with its *base* automaton replaced by an open-loop replay of the
+    new demonstration's non-residual dims, phase by phase (the residual automaton's
+    phases), and the trained residual automaton unchanged: a check of the residual policy
+    and of the combination that does not depend on the base skill's quality."""
+    from bop_core.oracle import reduce_action
+    from bop_core.segmentation import SkillSegmentation
+    from bop_core.skills.automaton import SkillAutomaton, SkillPhase
+
+    skill = adaptation.skill
+    if adaptation.skill_dir is None:
+        raise BopError("the adaptation does not know where its skill was trained")
+    segmentation = SkillSegmentation.model_validate_json(
+        (adaptation.skill_dir / "segmentation.json").read_text(encoding="utf-8"))
+    demo = adaptation.demonstration
+    bounds = [0, *segmentation.segmentations[0].breakpoints, len(demo.actions)]
+    actions = reduce_action(skill.base_layout, demo.actions)
+    phases = [SkillPhase(policy=_PhaseReplay(actions[a:b]), max_steps=3 * (b - a) + 60,
+                         name=f"replay_{j}")
+              for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))]
+    return ComplementarySkill(SkillAutomaton(phases), skill.residual, skill.base_layout,
+                              skill.residual_layout, skill.layout, skill.spec)
 
 
 class TruckStateEvaluator:
@@ -283,16 +330,18 @@ def truck_cycle_plan(adaptation: TruckAdaptation, learned: LearnedForklift,
 
 
 def truck_executor(platform, adaptation: TruckAdaptation, learned: LearnedForklift,
-                   step_limit: int = 2500) -> Executor:
-    """An executor over the extended domain: the learned skills plus the truck skill."""
+                   step_limit: int = 2500, skill: ComplementarySkill | None = None
+                   ) -> Executor:
+    """An executor over the extended domain: the learned skills plus the truck skill
+    (``skill``, default the adaptation's)."""
     from bop_forklift_adapt.skill_io import entity_labels
 
     library = learned.library
     assert library is not None
     skills = {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name))
               for name in library.manifest.operators}
-    skills[NEW_OPERATOR] = OperatorSkill(policy=adaptation.skill,
-                                         layout=adaptation.skill.layout)
+    truck = skill or adaptation.skill
+    skills[NEW_OPERATOR] = OperatorSkill(policy=truck, layout=truck.layout)
     labels = dict(library.manifest.entity_labels)
     labels[adaptation.extension.slot] = entity_labels(adaptation.scene)[adaptation.extension.slot]
     return Executor(platform, adaptation.domain, skills, labels,
@@ -309,17 +358,40 @@ class TruckTrial(BaseModel):
     trial: TrialResult
     plan: list[str] = []
     failed_module: str | None = None
+    peak_lift_m: float = 0.0
+
+
+class _LiftTracker:
+    """Records the highest fork lift (m) while the executor drives (instance wrapper of
+    ``platform.apply``; the residual's job on the truck is to reach the bed height)."""
+
+    def __init__(self, platform):
+        self.platform, self.peak = platform, 0.0
+        self._apply = type(platform).apply.__get__(platform)
+        platform.apply = self._tracked
+
+    def _tracked(self, action) -> None:
+        self._apply(action)
+        self.peak = max(self.peak, float(self.platform.simulator.truth().forks.lift))
+
+    def remove(self) -> None:
+        self.platform.__dict__.pop("apply", None)
 
 
 def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift, trials: int,
                           seed: int = 0, *, pallet: str = "pallet_a",
                           distribution: ResetDistribution | None = None,
-                          step_limit: int = 1500, progress=None
+                          step_limit: int = 1500, progress=None,
+                          skill: ComplementarySkill | None = None, keep_released: bool = True
                           ) -> tuple[EvaluationSummary, list[TruckTrial]]:
     """``trials`` runs of the new operator: classical load, navigation to a pose drawn
     around the slot's approach (``distribution``, default sigma 0.15 m / 3 deg), then
     the executor plans from the recognised state to :func:`truck_goal` and runs the skills.
-    Strong / soft as in :mod:`~bop_forklift_adapt.sim.success`."""
+    Strong / soft as in :mod:`~bop_forklift_adapt.sim.success`. ``skill`` replaces the
+    adaptation's truck skill (e.g. :func:`replayed_base_skill`). ``keep_released`` wraps
+    the perception in
+    :class:`~bop_forklift_adapt.perception_watchdog.ReleasedPalletMemory` (a pallet just
+    set down on the bed keeps its pose until the map confirms it)."""
     from bop_forklift_adapt.platform import ForkliftExecutionPlatform
     from bop_forklift_adapt.sim.success import judge
 
@@ -329,16 +401,21 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
                                              max_heading=math.radians(6.0))
     slot = adaptation.extension.slot
     goal = truck_goal(adaptation, learned, pallet)
+    from bop_forklift_adapt.perception_watchdog import ReleasedPalletMemory
+
     platform = ForkliftExecutionPlatform(adaptation.scene)
-    executor = truck_executor(platform, adaptation, learned, step_limit)
+    memory = ReleasedPalletMemory.install(platform) if keep_released else None
+    executor = truck_executor(platform, adaptation, learned, step_limit, skill)
     start = platform.start
     rows: list[TruckTrial] = []
     for index, offset in enumerate(dist.sample_offsets(trials, seed)):
         began = time.perf_counter()
         platform.reset(seed=seed * 1000 + index, start=start)
+        if memory is not None:
+            memory.reset()
         sim = platform.simulator
         tip_offset = tuple(float(v) for v in offset)
-        outcome, plan, module, failure = None, [], None, ""
+        outcome, plan, module, failure, peak = None, [], None, "", 0.0
         try:
             load_and_approach_slot(sim, pallet, slot, tip_offset=tip_offset)
             reached = True
@@ -351,6 +428,7 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
             platform.pallet_perception.restart()
             platform.settle()
             sim.contacts.reset()
+            tracker = _LiftTracker(platform)
             try:
                 result = executor.run(goal, name=f"truck_{index}")
                 plan = result.plans[0] if result.plans else []
@@ -358,15 +436,53 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
                 reasons = () if success else (f"{module}: {result.reason}",)
             except BopError as exc:
                 module, success, reasons = "perception", False, (f"perception: {exc}",)
+            finally:
+                tracker.remove()
+                peak = tracker.peak
             unload = sim.unload_outcome(pallet, slot)
+            if success and not unload.done:
+                # the executor trusted its own state: the end state was not recognised
+                module = "skill"
+                reasons = ("skill: the executor reported success from an unrecognised end "
+                           "state; the pallet is not on the slot",)
             outcome = judge(unload.done and success, sim.contacts.max_force,
                             unload.displacement_m, extra_reasons=reasons)
             failure = "; ".join(outcome.reasons)
         rows.append(TruckTrial(trial=TrialResult(
             index=index, reset_tip=tip, reached=reached, outcome=outcome, failure=failure,
             navigation_s=setup_s, skill_s=time.perf_counter() - began),
-            plan=plan, failed_module=module))
+            plan=plan, failed_module=module, peak_lift_m=peak))
         trial = rows[-1].trial
         say(f"truck trial {index + 1}/{trials}: " + ("strong" if trial.strong else "soft"
             if trial.soft else f"failed ({failure[:140]})"))
     return EvaluationSummary(trials=tuple(r.trial for r in rows)), rows
+
+
+def learned_run_with_skills(source: str | Path, work_dir: str | Path, config: TrainingConfig,
+                            say=None) -> LearnedForklift:
+    """A learned run with trained skills in ``work_dir``: ``source`` (a finished
+    :func:`~bop_forklift_adapt.pipeline.learn` run directory, read-only) is copied there
+    unless ``work_dir`` already holds the run, and its skills are trained with ``config``
+    when it has none (:func:`bop_core.training.train_skills`, resumable)."""
+    import json
+    import shutil
+
+    from bop_core.graph.io import atomic_write_text
+    from bop_core.training import train_skills
+    from bop_forklift_adapt.pipeline import LEARNED_FILE, load_learned
+
+    work = Path(work_dir)
+    if not (work / LEARNED_FILE).is_file():
+        if not (Path(source) / LEARNED_FILE).is_file():
+            raise BopError(f"{source} is not a finished forklift learning run "
+                           f"({LEARNED_FILE} is missing)")
+        shutil.copytree(source, work, dirs_exist_ok=True)
+    learned = load_learned(work)
+    if learned.library is None:
+        train_skills(learned.demonstrations, learned.abstraction, learned.asp_graph,
+                     work / "skills", config, progress=False, say=say)
+        meta = json.loads((work / LEARNED_FILE).read_text(encoding="utf-8"))
+        meta["skills"] = True
+        atomic_write_text(work / LEARNED_FILE, json.dumps(meta, indent=2))
+        learned = load_learned(work)
+    return learned

@@ -26,10 +26,17 @@ predicates) is extended without learning anything symbolic again:
   free-zone atoms back (those of the reference valuation). A true state with the slot
   free is ``V`` plus the slot's free-zone atoms.
 
-The planner check: :func:`slot_goal` is the part of the goal valuation that talks
-about the slot, plus every atom that does not involve ``Z``. A plan for it from the
-extended start must end with ``unload_pallet_on_truck`` at the slot.
-:func:`plan_to_slot` runs Fast Downward on that task.
+Goal and planner check: :func:`slot_goal` is the lifted goal valuation of "the pallet
+and the forklift at ``Z``" (so ``Z`` and the other zones stay free) plus the marker of
+the pallet on the slot; :func:`plan_to_slot` runs Fast Downward on the extended task and
+checks that the plan uses ``unload_pallet_on_truck``. The learned domain decides the
+order of the steps: the n=10 run's ``unload_pallet`` does not depend on where the
+forklift is (its place is encoded by absent atoms too), so its plan unloads before it
+drives to the slot; :func:`plan_is_ordered` reports that.
+
+The twin rule copies every atom that mentions ``Z``, including relations between ``Z``
+and other objects, as they were in the reference valuation; relations between the slot
+and ``Z`` themselves are not invented.
 """
 
 from __future__ import annotations
