@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/forklift_bad_input.py                 # /tmp/bop_cache/n10
+    .venv/bin/python benchmarks/forklift_bad_input.py                 # learns a run first
     .venv/bin/python benchmarks/forklift_bad_input.py --run DIR --quick
 
 Starts from a finished learning run (``--run``, copied to ``--out`` and given small
@@ -37,7 +37,8 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--run", type=Path, default=Path("/tmp/bop_cache/n10"))
+    parser.add_argument("--run", type=Path, default=None,
+                        help="a finished learning run to start from (default: learn one)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="tiny networks if training")
     parser.add_argument("--step-limit", type=int, default=1500)

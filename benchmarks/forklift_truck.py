@@ -3,10 +3,10 @@
 Usage::
 
     .venv/bin/python benchmarks/forklift_truck.py                     # 20 trials
-    .venv/bin/python benchmarks/forklift_truck.py --trials 30 --run /tmp/bop_cache/n10
+    .venv/bin/python benchmarks/forklift_truck.py --trials 30 --run runs/demo
     .venv/bin/python benchmarks/forklift_truck.py --quick             # 3 trials, tiny nets
 
-Starts from a finished learning run (``--run``, default ``/tmp/bop_cache/n10``: 10
+Starts from a finished learning run (``--run``; by default one is learned with 10
 demonstrations per skill; it is copied to ``--out`` first and never written). Its skills
 are trained there if it has none (small CI networks). Then
 :func:`~bop_forklift_adapt.truck_adaptation.adapt_to_truck` records the single
@@ -33,7 +33,8 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--run", type=Path, default=Path("/tmp/bop_cache/n10"))
+    parser.add_argument("--run", type=Path, default=None,
+                        help="a finished learning run to start from (default: learn one)")
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--check-trials", type=int, default=5,

@@ -458,12 +458,13 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
     return EvaluationSummary(trials=tuple(r.trial for r in rows)), rows
 
 
-def learned_run_with_skills(source: str | Path, work_dir: str | Path, config: TrainingConfig,
-                            say=None) -> LearnedForklift:
+def learned_run_with_skills(source: str | Path | None, work_dir: str | Path,
+                            config: TrainingConfig, say=None) -> LearnedForklift:
     """A learned run with trained skills in ``work_dir``: ``source`` (a finished
     :func:`~bop_forklift_adapt.pipeline.learn` run directory, read-only) is copied there
-    unless ``work_dir`` already holds the run, and its skills are trained with ``config``
-    when it has none (:func:`bop_core.training.train_skills`, resumable)."""
+    unless ``work_dir`` already holds the run (``None``: learn one there, 10
+    demonstrations per skill), and its skills are trained with ``config`` when it has
+    none (:func:`bop_core.training.train_skills`, resumable)."""
     import json
     import shutil
 
@@ -473,10 +474,16 @@ def learned_run_with_skills(source: str | Path, work_dir: str | Path, config: Tr
 
     work = Path(work_dir)
     if not (work / LEARNED_FILE).is_file():
-        if not (Path(source) / LEARNED_FILE).is_file():
+        if source is None:
+            from bop_forklift_adapt.pipeline import ForkliftRunConfig, learn
+
+            learn(ForkliftRunConfig(demos_per_skill=10, training=config), work, say,
+                  train=False)
+        elif not (Path(source) / LEARNED_FILE).is_file():
             raise BopError(f"{source} is not a finished forklift learning run "
                            f"({LEARNED_FILE} is missing)")
-        shutil.copytree(source, work, dirs_exist_ok=True)
+        else:
+            shutil.copytree(source, work, dirs_exist_ok=True)
     learned = load_learned(work)
     if learned.library is None:
         train_skills(learned.demonstrations, learned.abstraction, learned.asp_graph,
