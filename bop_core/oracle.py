@@ -276,7 +276,7 @@ def _axes_for(spec: AxesSpec, entity: str) -> tuple[str, ...]:
     axes = spec.get(entity, POSITION_AXES) if isinstance(spec, Mapping) else spec
     axes = tuple(axes)
     if not axes or any(a not in POSITION_AXES for a in axes) or len(set(axes)) != len(axes):
-        raise OracleError(f"offset axes {axes} for {entity!r} must be distinct members of "
+        raise OracleError(f"position axes {axes} for {entity!r} must be distinct members of "
                           f"{POSITION_AXES}")
     return tuple(a for a in POSITION_AXES if a in axes)
 
@@ -295,11 +295,25 @@ def _assemble(operator: str, parameters: tuple[str, ...], entities: tuple[str, .
                              fields=tuple(fields), observation_size=position, **rest)
 
 
+def _rotation_axes_for(axes: Sequence[str] | None, encoding: RotationEncoding
+                       ) -> tuple[str, ...]:
+    allowed = ROTATION_AXES[encoding]
+    if axes is None:
+        return allowed
+    chosen = tuple(axes)
+    if not chosen or any(a not in allowed for a in chosen) or len(set(chosen)) != len(chosen):
+        raise OracleError(f"rotation axes {chosen} must be distinct members of {allowed} "
+                          f"(rotation encoding {encoding!r})")
+    return tuple(a for a in allowed if a in chosen)
+
+
 def build_layout(action: Action, *, action_demonstrations: Sequence[np.ndarray] | None = None,
                  action_size: int | None = None, action_names: Sequence[str] = (),
                  rotation_encoding: RotationEncoding = "6d", offset_axes: AxesSpec = POSITION_AXES,
                  unused_tolerance: float = 1e-9,
-                 relative_transform: Literal["unary", "all"] = "unary") -> ObservationLayout:
+                 relative_transform: Literal["unary", "all"] = "unary",
+                 relative_axes: AxesSpec = POSITION_AXES,
+                 rotation_axes: Sequence[str] | None = None) -> ObservationLayout:
     """The observation/action layout of one operator's policy.
 
     Observation: for each entity of :func:`operator_entities` (in that order) its
@@ -309,6 +323,12 @@ def build_layout(action: Action, *, action_demonstrations: Sequence[np.ndarray] 
     ``relative_transform="all"`` every entity gets the relative transform (for platforms
     whose actions are expressed in the end-effector frame, e.g. a vehicle steering toward
     a pallet must see its heading error; eq. 22 alone gives world-axis offsets only).
+    ``relative_axes`` restricts the relative translation's axes like ``offset_axes`` (a
+    sequence, or a mapping entity -> axes) and ``rotation_axes`` the encoded relative
+    rotation to a subset of :data:`ROTATION_AXES` ``[rotation_encoding]`` (``None``: all);
+    e.g. a planar vehicle sees a pallet in ``("x", "y")`` with the yaw entries
+    ``("r00", "r10")`` of the 6d encoding, leaving out heights and tilts that only carry
+    perception noise.
 
     Actions: ``action_demonstrations`` (the operator's ``(T, m)`` control references) fix
     ``action_size`` and the active dims (:func:`active_action_dimensions`); without them
@@ -322,9 +342,10 @@ def build_layout(action: Action, *, action_demonstrations: Sequence[np.ndarray] 
     if relative_transform not in ("unary", "all"):
         raise OracleError(f"relative_transform must be 'unary' or 'all', got "
                           f"{relative_transform!r}")
+    rotation = _rotation_axes_for(rotation_axes, rotation_encoding)
     for entity in entities if (unary or relative_transform == "all") else ():
-        blocks.append((entity, "relative_translation", POSITION_AXES))
-        blocks.append((entity, "relative_rotation", ROTATION_AXES[rotation_encoding]))
+        blocks.append((entity, "relative_translation", _axes_for(relative_axes, entity)))
+        blocks.append((entity, "relative_rotation", rotation))
     if action_demonstrations is not None:
         dims = active_action_dimensions(action_demonstrations, unused_tolerance)
         width = int(np.asarray(action_demonstrations[0]).shape[1])

@@ -68,6 +68,7 @@ from bop_core.oracle import (
 )
 from bop_core.planning.model import Action, Domain
 from bop_core.segmentation import SegmentationConfig, SkillSegmentation, segment_skill
+from bop_core.skills.corrective import CorrectiveAugmentation
 
 LIBRARY_FORMAT = "bop.skill_library"
 LIBRARY_FORMAT_VERSION = 1
@@ -89,8 +90,17 @@ class TrainingConfig(BaseModel):
     filled in per operator). ``n_phases`` fixes ``J_i`` per operator name (otherwise the
     segmentation decides). Each phase may run ``phase_step_margin`` times its longest
     demonstrated duration plus ``phase_step_extra`` steps before it times out.
-    ``offset_axes`` / ``rotation_encoding`` / ``relative_transform`` shape the oracle
-    observation (:func:`~bop_core.oracle.build_layout`). ``threads`` sets
+    ``offset_axes`` / ``rotation_encoding`` / ``relative_transform`` / ``relative_axes`` /
+    ``rotation_axes`` shape the oracle observation (:func:`~bop_core.oracle.build_layout`);
+    ``axes_by_label`` overrides both position axes (offset and relative translation) for
+    the entities with that perception label (``Demonstration.metadata["entity_labels"]``),
+    e.g. ``{"pallet": ("x", "y")}`` when a pallet's height is only perception noise.
+    ``corrective`` adds displaced copies of every demonstration with relabelled actions
+    (:mod:`bop_core.skills.corrective`; none by default). ``trim_leading_phases`` names
+    recorded phases (``Demonstration.metadata["phases"]``, ``[name, first sample]`` pairs)
+    that are not part of the skill: each demonstration is trained on from the sample after
+    the last one recorded in such a phase (:func:`trim_leading_phases`).
+    ``threads`` sets
     torch's intra-op threads while training (``None`` keeps torch's setting; 1 is fastest
     on a small shared CPU).
     """
@@ -105,6 +115,11 @@ class TrainingConfig(BaseModel):
     rotation_encoding: RotationEncoding = "6d"
     offset_axes: tuple[str, ...] = ("x", "y", "z")
     relative_transform: Literal["unary", "all"] = "unary"
+    relative_axes: tuple[str, ...] = ("x", "y", "z")
+    rotation_axes: tuple[str, ...] | None = None
+    axes_by_label: dict[str, tuple[str, ...]] = {}
+    corrective: CorrectiveAugmentation = CorrectiveAugmentation()
+    trim_leading_phases: tuple[str, ...] = ()
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
     phase_min_fraction: float = Field(0.5, ge=0.0, le=1.0)
@@ -313,13 +328,22 @@ def _pose_stack(demo: Demonstration, channel: str) -> np.ndarray:
 
 
 def demonstration_observations(demo: Demonstration, layout: ObservationLayout,
-                               binding: Mapping[str, str], config: TrainingConfig) -> np.ndarray:
-    """The oracle observations ``(T, d)`` of one demonstration under ``binding``."""
+                               binding: Mapping[str, str], config: TrainingConfig,
+                               offset: tuple[float, float, float] | None = None) -> np.ndarray:
+    """The oracle observations ``(T, d)`` of one demonstration under ``binding``; with
+    ``offset`` those of its corrective copy with the end effector displaced by it
+    (:mod:`bop_core.skills.corrective`)."""
     ee = _pose_stack(demo, config.ee_channel)
     poses = {}
     for entity in layout.entities:
         name = binding.get(entity, entity)
         poses[name] = _pose_stack(demo, config.pose_prefix + name)
+    if offset is not None:
+        from bop_core.skills.corrective import displaced_poses
+
+        corrective = config.corrective
+        ee, poses = displaced_poses(ee, poses, offset, corrective.carried_motion,
+                                    corrective.carried_window)
     return build_observation_sequence(layout, poses, ee, binding)
 
 
@@ -373,6 +397,7 @@ class PhaseData(BaseModel):
     model_config = ConfigDict(arbitrary_types_allowed=True)
     observations: list[np.ndarray]
     actions: list[np.ndarray]
+    lagged: list[np.ndarray]
     termination: list[tuple[np.ndarray, np.ndarray]]
     longest: int
     shortest: int
@@ -380,20 +405,25 @@ class PhaseData(BaseModel):
 
 def _phase_data(observations: Sequence[np.ndarray], actions: Sequence[np.ndarray],
                 breakpoints: Sequence[Sequence[int]], phase: int, delta: int,
-                overlap: int = 0) -> PhaseData:
+                overlap: int = 0, motion_lag: int = 0) -> PhaseData:
+    """The phase's slices of every demonstration; ``lagged`` are the observations
+    ``motion_lag`` steps earlier, taken over the whole demonstration (a phase continues
+    the motion of the one before, as the automaton hands it over)."""
+    from bop_core.skills.diffusion import lagged_observations
     from bop_core.skills.termination import phase_termination_sequence
 
-    obs_parts, act_parts, term, lengths = [], [], [], []
+    obs_parts, act_parts, lag_parts, term, lengths = [], [], [], [], []
     for obs, act, bps in zip(observations, actions, breakpoints, strict=True):
         bounds = [0, *bps, len(obs)]
         start, end = bounds[phase], bounds[phase + 1]
         first = max(0, start - overlap)
         obs_parts.append(obs[first:end])
         act_parts.append(act[first:end])
+        lag_parts.append(lagged_observations(obs, motion_lag)[first:end])
         lengths.append(end - start)
         term.append(phase_termination_sequence(obs, list(bps), phase, delta))
-    return PhaseData(observations=obs_parts, actions=act_parts, termination=term,
-                     longest=max(lengths), shortest=min(lengths))
+    return PhaseData(observations=obs_parts, actions=act_parts, lagged=lag_parts,
+                     termination=term, longest=max(lengths), shortest=min(lengths))
 
 
 def _train_phase(data: PhaseData, layout: ObservationLayout, config: TrainingConfig,
@@ -409,7 +439,8 @@ def _train_phase(data: PhaseData, layout: ObservationLayout, config: TrainingCon
         obs, act = chunk_episodes(data.observations, data.actions, policy.config.horizon)
     else:
         obs, act = np.concatenate(data.observations), np.concatenate(data.actions)
-    diffusion = policy.fit(obs, act, seed=seed, progress=progress)
+    lagged = np.concatenate(data.lagged) if policy.config.motion_lag else None
+    diffusion = policy.fit(obs, act, seed=seed, progress=progress, lagged=lagged)
     predictor = TerminationPredictor(config.termination_config(layout), device=config.device)
     termination = predictor.fit(data.termination, progress=progress,
                                 seed=part_seed(config.seed, operator, phase, "termination"))
@@ -421,6 +452,39 @@ def _train_phase(data: PhaseData, layout: ObservationLayout, config: TrainingCon
                          termination_final_loss=termination.final_loss)
     _write_json_atomic(directory / MARKER_FILE, marker)
     return marker
+
+
+def trim_leading_phases(demo: Demonstration, names: Sequence[str]) -> Demonstration:
+    """``demo`` from the first sample after the last one recorded in a phase named in
+    ``names`` (``demo.metadata["phases"]``: ``[name, first sample]`` pairs in order), e.g.
+    dropping the approach a forklift controller re-planned with its navigation module
+    before the manipulation proper; unchanged when no such phase is recorded. Times are
+    shifted to start at 0; the snapshots and frames are kept. Raises
+    :class:`~bop_core.errors.DemonstrationError` when nothing would be left.
+    """
+    phases = demo.metadata.get("phases") or []
+    if not names or not phases:
+        return demo
+    try:
+        starts = [(str(name), int(first)) for name, first in phases]
+    except (TypeError, ValueError) as exc:
+        raise DemonstrationError(f"demonstration {demo.id!r}: metadata field 'phases' must be "
+                                 f"[name, first sample] pairs, got {phases!r}", demo.id) from exc
+    cut = 0
+    for k, (name, _) in enumerate(starts):
+        if name in names:
+            cut = starts[k + 1][1] if k + 1 < len(starts) else len(demo.actions)
+    if cut == 0:
+        return demo
+    if cut >= len(demo.actions):
+        raise DemonstrationError(f"demonstration {demo.id!r}: trimming the phases {list(names)} "
+                                 "leaves no sample; the skill is all in those phases", demo.id)
+    times = np.asarray(demo.times, dtype=float)
+    return demo.model_copy(update={
+        "times": times[cut:] - times[cut], "actions": np.asarray(demo.actions)[cut:],
+        "observations": {k: np.asarray(v)[cut:] for k, v in demo.observations.items()},
+        "metadata": {**demo.metadata, "trimmed_samples": cut,
+                     "phases": [[n, f - cut] for n, f in starts if f >= cut]}})
 
 
 def _operator_demos(bindings: Sequence[DemonstrationBinding],
@@ -468,6 +532,33 @@ def augment_operator(bindings: Sequence[DemonstrationBinding],
     return demos, out
 
 
+def _position_axes(action: Action, bindings: Sequence[DemonstrationBinding],
+                   demos: Sequence[Demonstration], config: TrainingConfig
+                   ) -> tuple[Any, Any]:
+    """``(offset axes, relative-translation axes)`` for :func:`build_layout`: the config's
+    axes, per entity replaced by ``config.axes_by_label`` of the entity's perception label
+    (the same for every demonstration, else :class:`TrainingError`)."""
+    if not config.axes_by_label:
+        return config.offset_axes, config.relative_axes
+    offset: dict[str, tuple[str, ...]] = {}
+    relative: dict[str, tuple[str, ...]] = {}
+    for entity in operator_entities(action):
+        labels = set()
+        for binding, demo in zip(bindings, demos, strict=True):
+            name = binding.binding.get(entity, entity)
+            label = dict(demo.metadata.get("entity_labels") or {}).get(name)
+            if label is not None:
+                labels.add(str(label))
+        if len(labels) > 1:
+            raise TrainingError(f"operator {action.name!r}: parameter {entity!r} is bound to "
+                                f"entities with different labels {sorted(labels)}; "
+                                "axes_by_label needs one label per parameter")
+        label = next(iter(labels), None)
+        offset[entity] = config.axes_by_label.get(label, config.offset_axes)
+        relative[entity] = config.axes_by_label.get(label, config.relative_axes)
+    return offset, relative
+
+
 class PreparedOperator(BaseModel):
     """Everything one operator's training needs, computed (and checked) before any training:
     its layout, the demonstrations (recorded and projected) as oracle observations and
@@ -499,30 +590,69 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     if not bindings:
         raise TrainingError(f"operator {action.name!r} has no demonstrations in the graph; "
                             "every operator of the domain needs at least one")
-    demos = _operator_demos(bindings, demonstrations)
+    demos = [trim_leading_phases(d, config.trim_leading_phases)
+             for d in _operator_demos(bindings, demonstrations)]
     names = demos[0].metadata.get("action_names") or ()
+    offset_axes, relative_axes = _position_axes(action, bindings, demos, config)
     layout = build_layout(action, action_demonstrations=[d.actions for d in demos],
                           action_names=list(names), rotation_encoding=config.rotation_encoding,
-                          offset_axes=config.offset_axes,
-                          relative_transform=config.relative_transform)
+                          offset_axes=offset_axes, relative_transform=config.relative_transform,
+                          relative_axes=relative_axes, rotation_axes=config.rotation_axes)
     bindings = list(bindings)
     if augment is not None:
         extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,
                                                  augment, tell)
         tell(f"{action.name}: {len(extra)} projected demonstrations added to {len(demos)}")
+        extra = [trim_leading_phases(d, config.trim_leading_phases) for d in extra]
         demos, bindings = demos + extra, bindings + extra_bindings
     observations = [demonstration_observations(d, layout, b.binding, config)
                     for d, b in zip(demos, bindings, strict=True)]
     actions = [reduce_action(layout, d.actions) for d in demos]
     segmentation = segment_skill(demos, config.segmentation,
                                  n_phases=config.n_phases.get(action.name))
+    ids = [d.id for d in demos]
+    if config.corrective.copies:
+        extra = _corrective_copies(action.name, demos, bindings, layout, segmentation, config)
+        observations += extra[0]
+        actions += extra[1]
+        ids += extra[2]
+        segmentation = segmentation.model_copy(
+            update={"segmentations": [*segmentation.segmentations, *extra[3]]})
+        tell(f"{action.name}: {len(extra[2])} corrective copies added")
     breakpoints = [list(s.breakpoints) for s in segmentation.segmentations]
     settings = config.model_dump(mode="json", exclude={"n_phases", "threads"})
-    fingerprint = _digest(settings, layout.fingerprint, [d.id for d in demos], *observations,
-                          *actions, breakpoints)
-    return PreparedOperator(action=action, layout=layout, demonstrations=[d.id for d in demos],
+    fingerprint = _digest(settings, layout.fingerprint, ids, *observations, *actions,
+                          breakpoints)
+    return PreparedOperator(action=action, layout=layout, demonstrations=ids,
                             observations=observations, actions=actions,
                             segmentation=segmentation, fingerprint=fingerprint)
+
+
+def _corrective_copies(operator: str, demos: Sequence[Demonstration],
+                       bindings: Sequence[DemonstrationBinding], layout: ObservationLayout,
+                       segmentation: SkillSegmentation, config: TrainingConfig
+                       ) -> tuple[list[np.ndarray], list[np.ndarray], list[str], list[Any]]:
+    """Observations, pruned actions, ids and segmentations of the corrective copies
+    (:mod:`bop_core.skills.corrective`) of every demonstration, seeded by the run seed,
+    the operator and the demonstration."""
+    from bop_core.skills.corrective import draw_offsets, relabel_planar_actions
+
+    corrective = config.corrective
+    if max(corrective.pose_action_dims) >= layout.action_size:
+        raise TrainingError(f"operator {operator!r}: corrective.pose_action_dims "
+                            f"{corrective.pose_action_dims} do not fit its "
+                            f"{layout.action_size} action dims")
+    observations, actions, ids, segmentations = [], [], [], []
+    for demo, binding, seg in zip(demos, bindings, segmentation.segmentations, strict=True):
+        rng = np.random.default_rng(part_seed(config.seed, operator, 0, f"corrective {demo.id}"))
+        for k, offset in enumerate(draw_offsets(corrective, rng)):
+            observations.append(demonstration_observations(demo, layout, binding.binding,
+                                                           config, offset))
+            full = relabel_planar_actions(demo.actions, offset, corrective.pose_action_dims)
+            actions.append(reduce_action(layout, full))
+            ids.append(f"{demo.id}~corrective{k}")
+            segmentations.append(seg.model_copy(update={"demonstration_id": ids[-1]}))
+    return observations, actions, ids, segmentations
 
 
 def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingConfig, *,
@@ -565,7 +695,7 @@ def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingCo
     min_steps = []
     for j in range(segmentation.n_phases):
         data = _phase_data(prepared.observations, prepared.actions, breakpoints, j, delta,
-                           config.phase_overlap)
+                           config.phase_overlap, int(config.diffusion.get("motion_lag", 0)))
         phase_dir = automaton_dir / f"phase_{j:02d}"
         fingerprint = _digest(prepared.fingerprint, j)
         marker = _read_marker(phase_dir / MARKER_FILE)

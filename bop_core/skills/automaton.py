@@ -249,9 +249,14 @@ class SkillAutomaton:
         return probability
 
     def _enter(self, phase: int) -> None:
+        previous = self._phase_history
         self._phase = phase
         self._phase_history = []
-        self.phases[phase].policy.reset()
+        policy = self.phases[phase].policy
+        policy.reset()
+        prime = getattr(policy, "prime", None)
+        if callable(prime) and previous:  # hand the motion so far to the next sub-policy
+            prime(np.stack(previous))
 
     def _time_out(self) -> None:
         self._done = True

@@ -247,6 +247,11 @@ class DiffusionPolicyConfig(BaseModel):
     observation normalization (:meth:`MinMaxNormalizer.fit`; 0: plain min-max).
     ``inference_threads`` is torch's intra-op thread count while sampling (``None``: torch's
     setting; 1 is fastest for one observation at a time on a small CPU).
+    ``motion_lag`` (steps; 0: off) conditions the policy also on the change of the
+    observation over the last ``motion_lag`` steps, ``s~_t - s~_{t - motion_lag}`` (the
+    ego-motion seen in the relative poses), so that a pose visited while driving forward
+    and while backing up (a path with a reversal) need not map to one averaged action; see
+    :func:`lagged_observations`.
     ``layout`` is the oracle's observation layout (opaque JSON); its fingerprint is saved
     and checked on load. ``sampling_seed`` seeds the policy's own sampling generator.
     """
@@ -267,6 +272,7 @@ class DiffusionPolicyConfig(BaseModel):
     learning_rate: float = Field(1e-3, gt=0)
     weight_decay: float = Field(1e-6, ge=0)
     observation_min_half_range: float = Field(0.0, ge=0)
+    motion_lag: int = Field(0, ge=0)
     inference_threads: int | None = Field(None, ge=1)
     sampling_seed: int = 0
     layout: dict[str, Any] = {}
@@ -330,6 +336,25 @@ def chunk_episodes(observations: Sequence[np.ndarray], actions: Sequence[np.ndar
     return np.concatenate(obs_parts), np.concatenate(chunk_parts)
 
 
+def lagged_observations(observations: np.ndarray, lag: int) -> np.ndarray:
+    """``(T, d)`` rows ``s~_{max(t - lag, 0)}`` of one episode ``(T, d)``: what the policy
+    compares the current observation with (the first row stands in before the episode has
+    run ``lag`` steps, as at run time)."""
+    obs = np.asarray(observations, dtype=np.float64)
+    if obs.ndim != 2 or len(obs) == 0:
+        raise PolicyError(f"lagged_observations: observations must be a non-empty (T, d) array, "
+                          f"got shape {obs.shape}")
+    return obs[np.maximum(np.arange(len(obs)) - lag, 0)]
+
+
+def motion_features(observations: np.ndarray, lagged: np.ndarray | None) -> np.ndarray:
+    """The policy's conditioning input: ``observations (..., d)``, followed by
+    ``observations - lagged`` when ``lagged`` (the same shape) is given."""
+    if lagged is None:
+        return observations
+    return np.concatenate([observations, observations - lagged], axis=-1)
+
+
 class DiffusionSubPolicy:
     """A diffusion sub-policy; a SkillPolicy (``reset``, ``select_action``, ``termination``).
 
@@ -349,11 +374,17 @@ class DiffusionSubPolicy:
         self.source: Path | None = None
         self._generator = torch.Generator().manual_seed(self.config.sampling_seed)
         self._queue: deque[np.ndarray] = deque()
+        self._recent: deque[np.ndarray] = deque(maxlen=self.config.motion_lag + 1)
 
     # -- shape -------------------------------------------------------------------------
     @property
     def observation_dim(self) -> int | None:
-        return self.observation_normalizer.dim if self.observation_normalizer else None
+        """Size of one observation (the conditioning holds twice as many values with
+        ``motion_lag``)."""
+        if not self.observation_normalizer:
+            return None
+        dim = self.observation_normalizer.dim
+        return dim // 2 if self.config.motion_lag else dim
 
     @property
     def action_dim(self) -> int | None:
@@ -373,15 +404,27 @@ class DiffusionSubPolicy:
 
     # -- training ----------------------------------------------------------------------
     def fit(self, observations: np.ndarray, actions: np.ndarray, *, epochs: int | None = None,
-            seed: int = 0, progress: bool = False) -> TrainingHistory:
+            seed: int = 0, progress: bool = False,
+            lagged: np.ndarray | None = None) -> TrainingHistory:
         """Train on ``observations (N, d)`` and ``actions (N, m)`` (``horizon == 1``) or
         chunks ``(N, horizon, m)`` (see :func:`chunk_episodes`) with eq. 15.
 
-        Same ``seed`` and data give the same weights. Re-fitting starts from scratch.
-        Raises :class:`PolicyError` on empty, non-finite or mismatched arrays.
+        With ``motion_lag`` the rows ``lagged (N, d)`` (:func:`lagged_observations` of each
+        episode) are required. Same ``seed`` and data give the same weights. Re-fitting
+        starts from scratch. Raises :class:`PolicyError` on empty, non-finite or mismatched
+        arrays.
         """
         where = "DiffusionSubPolicy.fit"
         obs = check_finite_array("observations", observations, 2, where)
+        if self.config.motion_lag:
+            if lagged is None:
+                raise PolicyError(f"{where}: motion_lag is {self.config.motion_lag}, so the "
+                                  "lagged observations are needed (lagged_observations())")
+            lag = check_finite_array("lagged", lagged, 2, where)
+            if lag.shape != obs.shape:
+                raise PolicyError(f"{where}: lagged has shape {lag.shape}, observations "
+                                  f"{obs.shape}; they must pair up row by row")
+            obs = motion_features(obs, lag)
         act = check_finite_array("actions", actions, (2, 3), where)
         horizon = self.config.horizon
         if act.ndim == 2:
@@ -453,24 +496,31 @@ class DiffusionSubPolicy:
 
     # -- sampling ----------------------------------------------------------------------
     def sample(self, observations: np.ndarray,
-               generator: torch.Generator | int | None = None) -> np.ndarray:
+               generator: torch.Generator | int | None = None,
+               lagged: np.ndarray | None = None) -> np.ndarray:
         """Sample action chunks by the reverse process (eq. 3).
 
         ``observations`` ``(d,)`` -> ``(horizon, m)``; ``(B, d)`` -> ``(B, horizon, m)``, in
         the units of the training actions. ``generator``: a ``torch.Generator``, an int
         seed, or ``None`` for the policy's own generator (seeded by
-        ``config.sampling_seed``; successive calls continue its stream).
+        ``config.sampling_seed``; successive calls continue its stream). With
+        ``motion_lag``, ``lagged`` (the same shape) holds the observations ``motion_lag``
+        steps earlier (``None``: the policy stands still, ``lagged = observations``).
         """
         network, obs_norm, act_norm = self._require_fitted()
         where = "DiffusionSubPolicy.sample"
         obs = check_finite_array("observation", observations, (1, 2), where)
         single = obs.ndim == 1
         obs2 = obs[None, :] if single else obs
-        if obs2.shape[1] != obs_norm.dim:
+        if obs2.shape[1] != self.observation_dim:
             raise PolicyError(
                 f"{where}: observation has {obs2.shape[1]} values but the policy was trained "
-                f"on {obs_norm.dim}{self._where()}; build the observation with the oracle "
-                "layout the policy was saved with")
+                f"on {self.observation_dim}{self._where()}; build the observation with the "
+                "oracle layout the policy was saved with")
+        if self.config.motion_lag:
+            lag2 = obs2 if lagged is None else check_finite_array(
+                "lagged", lagged, (1, 2), where).reshape(obs2.shape)
+            obs2 = motion_features(obs2, lag2)
         if isinstance(generator, int):
             generator = torch.Generator().manual_seed(generator)
         elif generator is None:
@@ -512,14 +562,29 @@ class DiffusionSubPolicy:
 
     # -- SkillPolicy -------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget queued actions of the current chunk (call at the start of each phase)."""
+        """Forget queued actions of the current chunk and the recent observations (call at
+        the start of each phase; :meth:`prime` then hands over the motion so far)."""
         self._queue.clear()
+        self._recent.clear()
+
+    def prime(self, history: np.ndarray) -> None:
+        """Take the most recent rows of ``history (t, d)`` (oldest first) as the
+        observations before the next one, e.g. those of the previous phase, so the motion
+        features continue across a phase change (no-op without ``motion_lag``)."""
+        if not self.config.motion_lag or len(history) == 0:
+            return
+        rows = check_finite_array("history", history, 2, "DiffusionSubPolicy.prime")
+        self._recent.clear()
+        self._recent.extend(rows[-self.config.motion_lag:])
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
         """The next control-reference displacement ``(m,)`` for observation ``(d,)``."""
+        observation = check_finite_array("observation", obs, 1,
+                                         "DiffusionSubPolicy.select_action")
+        self._recent.append(observation)
         if not self._queue:
-            chunk = self.sample(check_finite_array("observation", obs, 1,
-                                                   "DiffusionSubPolicy.select_action"))
+            chunk = (self.sample(observation, lagged=self._recent[0]) if self.config.motion_lag
+                     else self.sample(observation))
             self._queue.extend(chunk[:self.config.n_action_steps])
         return self._queue.popleft()
 

@@ -18,6 +18,13 @@ FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 3, "unload_pallet": 3}
 #: normalization: dims that barely vary in the demonstrations (a pallet's height on the
 #: ground, read from the map at run time with centimetre noise) stay small inputs.
 OBSERVATION_MIN_HALF_RANGE = 0.05
+#: The yaw entries of the 6d relative rotation (cos, sin of the relative heading): the
+#: forklift and what it handles stay level, so the other entries are constant up to the
+#: pallet map's tilt noise.
+PLANAR_ROTATION_AXES = ("r00", "r10")
+#: Pallets are seen in the plane only: the map's pallet height is centimetre noise, the
+#: fork height comes exactly from the places (their relative z is minus the tip height).
+PLANAR_AXES_BY_LABEL = {"pallet": ("x", "y")}
 
 
 def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides: Any
@@ -34,7 +41,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
     robust = dict(observation_min_half_range=OBSERVATION_MIN_HALF_RANGE, inference_threads=1)
     common: dict[str, Any] = dict(
         ee_channel="ee_pose", pose_prefix="pose.", relative_transform="all",
-        rotation_encoding="6d", segmentation=SegmentationConfig(min_size=5),
+        rotation_encoding="6d", rotation_axes=PLANAR_ROTATION_AXES,
+        axes_by_label=dict(PLANAR_AXES_BY_LABEL), segmentation=SegmentationConfig(min_size=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1)
     if small:
         base = TrainingConfig.small(seed=seed)
