@@ -80,7 +80,9 @@ def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str]
                 call_time_s: float, optimize_time_s: float, threads: int,
                 domain_name: str, total_s: float | None = None) -> CallOutcome:
     """Ground and solve once; stop ``optimize_time_s`` after the first model, and in any
-    case ``total_s`` after solving began (when given)."""
+    case ``total_s`` after solving began (when given). ``BOP_CLINGO_OPTIONS`` (environment,
+    space-separated clingo options, e.g. ``--opt-strategy=usc``) is appended for
+    experiments with the solver's configuration."""
     import os
 
     extra = os.environ.get("BOP_CLINGO_OPTIONS", "").split()

@@ -185,18 +185,18 @@ class ForkliftScenario:
                 summary["trials"]["classical baseline"] = len(baseline.trials)
                 plot_success(summary["success"], out_dir / "success.png",
                              "load - navigate - unload")
-                if config.long_horizon_trials >= 0:  # always plan; execute that many times
-                    t0 = time.perf_counter()
-                    long = run_long_horizon(learned, config.long_horizon_trials, config.seed,
-                                            step_limit=config.operator_step_limit,
-                                            progress=progress)
-                    timings["long horizon"] = round(time.perf_counter() - t0, 1)
-                    summary["plans"]["long horizon (two pallets, two zones)"] = long.plan
-                    summary["long_horizon"] = {"operators": len(long.plan),
-                                               "plan_s": round(long.plan_s, 3),
-                                               "successes": sum(long.successes),
-                                               "trials": len(long.successes)}
-                    summary["failures"] += [f"long horizon: {r}" for r in long.reasons if r]
+                # the long horizon is always planned; executed long_horizon_trials times
+                t0 = time.perf_counter()
+                long = run_long_horizon(learned, config.long_horizon_trials, config.seed,
+                                        step_limit=config.operator_step_limit,
+                                        progress=progress)
+                timings["long horizon"] = round(time.perf_counter() - t0, 1)
+                summary["plans"]["long horizon (two pallets, two zones)"] = long.plan
+                summary["long_horizon"] = {"operators": len(long.plan),
+                                           "plan_s": round(long.plan_s, 3),
+                                           "successes": sum(long.successes),
+                                           "trials": len(long.successes)}
+                summary["failures"] += [f"long horizon: {r}" for r in long.reasons if r]
             except BopError as exc:
                 failure = failure or f"evaluation: {exc}"
         summary["timings_s"] = {**summary.get("timings_s", {}),
