@@ -161,3 +161,21 @@ def test_displacing_the_end_effector_moves_only_what_it_carries():
     assert np.allclose(moved["place"], static)
     relative = np.linalg.inv(new_ee) @ moved["pallet"]
     assert np.allclose(relative, planar_matrix(1.0, 0.0, 0.0))  # still held the same way
+
+
+def test_trim_leading_phases_drops_the_replanned_approach(panel):
+    from bop_core.errors import DemonstrationError
+    from bop_core.training import trim_leading_phases
+
+    demo = copy.deepcopy(panel[0][0])
+    steps = len(demo.actions)
+    demo.metadata["phases"] = [["approach", 0], ["align", 4], ["retry", 6], ["insert", 9]]
+    trimmed = trim_leading_phases(demo, ("approach", "retry"))
+    assert len(trimmed.actions) == steps - 9  # everything up to the last retry sample
+    assert np.array_equal(trimmed.actions, demo.actions[9:])
+    assert all(len(v) == steps - 9 for v in trimmed.observations.values())
+    assert trimmed.times[0] == 0.0 and trimmed.metadata["phases"] == [["insert", 0]]
+    assert trim_leading_phases(demo, ("lift",)) is demo  # no such phase: unchanged
+    demo.metadata["phases"] = [["align", 0], ["approach", 3]]
+    with pytest.raises(DemonstrationError, match="leaves no sample"):
+        trim_leading_phases(demo, ("approach",))

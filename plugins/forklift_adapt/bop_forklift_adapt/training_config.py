@@ -1,22 +1,51 @@
 """How the forklift's skills are trained (the oracle layout, phases, model sizes).
 
 One place to tune skill learning for the forklift; :func:`forklift_training_config` is
-what ``bop demo forklift`` and the benchmarks use.
+what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on the
+10-demonstration run, see the task report):
+
+- **planar observation** (:data:`PLANAR_AXES_BY_LABEL`, :data:`PLANAR_ROTATION_AXES`): the
+  pallet map's height and tilt carry centimetre noise (a pallet 2.7 cm "lower" than it is
+  looked exactly like a lifted one, so the load lifted at once); the fork height comes
+  exactly from the places, whose relative ``z`` is minus the tip height;
+- **normalization floor** (:data:`OBSERVATION_MIN_HALF_RANGE`): a dimension that barely
+  varies in the demonstrations is not blown up to ``[-1, 1]``;
+- **trimmed approach** (:data:`TRIMMED_PHASES`): the operator's load and unload start with
+  a Hybrid A* re-plan of the approach by the navigation module even when the forklift
+  already stands within a few centimetres of the pre-insertion pose (8 of 10 load and 10 of
+  10 unload demonstrations back up and come forward again); those maneuvers are not a
+  function of the pose and the learned skill averaged them into aimless swerving. The
+  skill is learned from the line drive on (align / place) and starts with it;
+- **action chunks** (``horizon`` 16, 8 executed): the sub-policy commits to a motion
+  instead of re-drawing a mode every period;
+- **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
+  lateral and heading offsets only: an along-track offset would teach to drive back to
+  where the demonstration was at that time);
+- **one phase** for load and navigate, two for unload (place | lower + retract): on the
+  trimmed load the change points still split inside the line drive in a third of the
+  demonstrations, so more load phases would train termination on inconsistent events;
+- **sizes**: diffusion 3000 steps and the small termination predictor keep the training of
+  all phases near 3 minutes on a shared 2-core CPU; inference on one thread
+  (``inference_threads``) keeps a control period near 5 ms.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from bop_core.segmentation import SegmentationConfig
 from bop_core.training import TrainingConfig
 
-#: Phases per skill: navigate is one motion; load is approach + align / insert / lift +
-#: retract; unload is approach / place / lower + retract.
-FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 3, "unload_pallet": 3}
+#: Phases per skill: navigate is one motion; load is one line drive in + lift + retract
+#: (the change points do not place the lift consistently); unload is place | lower +
+#: retract.
+FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
+#: Recorded phases of the operator's controller that re-plan the approach with the
+#: navigation module (``Demonstration.metadata["phases"]``); skills are learned after them.
+TRIMMED_PHASES = ("approach", "retry")
 #: Smallest half range (m, or unitless for rotation entries) of the observation
-#: normalization: dims that barely vary in the demonstrations (a pallet's height on the
-#: ground, read from the map at run time with centimetre noise) stay small inputs.
+#: normalization: dims that barely vary in the demonstrations stay small inputs.
 OBSERVATION_MIN_HALF_RANGE = 0.05
 #: The yaw entries of the 6d relative rotation (cos, sin of the relative heading): the
 #: forklift and what it handles stay level, so the other entries are constant up to the
@@ -25,37 +54,42 @@ PLANAR_ROTATION_AXES = ("r00", "r10")
 #: Pallets are seen in the plane only: the map's pallet height is centimetre noise, the
 #: fork height comes exactly from the places (their relative z is minus the tip height).
 PLANAR_AXES_BY_LABEL = {"pallet": ("x", "y")}
+#: Corrective copies per demonstration and their offsets (m, m, rad): lateral and heading.
+CORRECTIVE = dict(copies=4, sigma=(0.0, 0.2, math.radians(11.5)))
 
 
 def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides: Any
                              ) -> TrainingConfig:
-    """Skill training for the forklift's demonstrations.
+    """Skill training for the forklift's demonstrations (module docstring).
 
     Channels: ``ee_pose`` (the fork-tip frame) and ``pose.<entity>``; every entity is seen
-    with its full relative transform to the fork tip (the vehicle steers in its own frame,
-    so it must see its heading error; :func:`bop_core.oracle.build_layout`). Phases per
-    skill (:data:`FORKLIFT_PHASES`) are fixed to the controller's coarse structure; the
-    change points still decide where each phase ends in every demonstration. ``small``
-    gives the tiny CI networks of :meth:`TrainingConfig.small`.
+    with its relative transform to the fork tip (the vehicle steers in its own frame, so
+    it must see its heading error; :func:`bop_core.oracle.build_layout`), in the plane for
+    pallets. ``small`` gives the tiny CI networks of :meth:`TrainingConfig.small` (same
+    observation, phases and data; fewer steps, no corrective copies). ``overrides`` replace
+    top-level fields (a ``diffusion`` / ``termination`` dict replaces the whole dict).
     """
     robust = dict(observation_min_half_range=OBSERVATION_MIN_HALF_RANGE, inference_threads=1)
+    chunks = dict(horizon=16, n_action_steps=8)
     common: dict[str, Any] = dict(
         ee_channel="ee_pose", pose_prefix="pose.", relative_transform="all",
         rotation_encoding="6d", rotation_axes=PLANAR_ROTATION_AXES,
-        axes_by_label=dict(PLANAR_AXES_BY_LABEL), segmentation=SegmentationConfig(min_size=5),
+        axes_by_label=dict(PLANAR_AXES_BY_LABEL), trim_leading_phases=TRIMMED_PHASES,
+        segmentation=SegmentationConfig(min_size=5, smoothing=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1)
     if small:
-        base = TrainingConfig.small(seed=seed)
-        common.update(diffusion={**base.diffusion, **robust},
-                      termination={**base.termination, **robust})
+        tiny = TrainingConfig.small(seed=seed)
+        common.update(diffusion={**tiny.diffusion, **robust, **chunks},
+                      termination={**tiny.termination, **robust})
         common.update(overrides)
         return TrainingConfig.small(seed=seed, **common)
-    base_config: dict[str, Any] = dict(
-        seed=seed,
+    base: dict[str, Any] = dict(
+        seed=seed, corrective=dict(CORRECTIVE),
         diffusion=dict(hidden_dim=128, n_blocks=3, step_embedding_dim=64,
-                       training_steps=2000, batch_size=256, learning_rate=1e-3, **robust),
+                       training_steps=3000, batch_size=256, learning_rate=1e-3,
+                       **robust, **chunks),
         termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=6,
                          training_steps=400, batch_size=128, learning_rate=2e-3, **robust))
-    base_config.update(common)
-    base_config.update(overrides)
-    return TrainingConfig(**base_config)
+    base.update(common)
+    base.update(overrides)
+    return TrainingConfig(**base)
