@@ -189,6 +189,9 @@ class ExecutorConfig(BaseModel):
     world_frame: str = "world"
     ee_channel: str = "ee_pose"
     log_observations: bool = True
+    #: the goal is a full training snapshot: success needs the state to equal it, not
+    #: only to contain it (a learned domain's goal atoms may also hold mid-task)
+    exact_goal: bool = False
 
 
 class OperatorOutcome(BaseModel):
@@ -485,7 +488,7 @@ class Executor:
                 continue
             if observed is not None:
                 log.write("check", expected=state, observed=observed, mismatch=False)
-            if goal <= state:
+            if (state == goal) if self.config.exact_goal else (goal <= state):
                 if observed is None and self.state_evaluator is not None and \
                         self.config.check_states and outcome.operators:
                     # the evaluator can tell states apart but does not recognise this one:

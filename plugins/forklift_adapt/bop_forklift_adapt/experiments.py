@@ -95,7 +95,7 @@ def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Ex
                     relation_evaluators=platform.relation_evaluators()
                     if hasattr(platform, "relation_evaluators") else None,
                     config=ExecutorConfig(operator_step_limit=step_limit, max_replans=2,
-                                          log_observations=False))
+                                          log_observations=False, exact_goal=True))
 
 
 def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
@@ -127,7 +127,11 @@ def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
         began = time.perf_counter()
         reached, failure = False, "reset pose not reached"
         try:
+            # the demonstrations start loading with the forks at the pallet's entry height
+            entry = sim.scene.pallet(pallet).geometry.entry_height(
+                sim.config.forks.tine_thickness)
             reached = navigate(sim, vehicle_pose_for_tip(tip, sim.config.forks), ignore=(),
+                               lift=entry,
                                tolerance=(0.15, math.radians(5.0))).reached
         except ControlError as exc:
             failure = f"navigation to the reset pose: {exc}"
