@@ -23,64 +23,21 @@ from bop_forklift_adapt.bad_input import (
     unreachable_goal,
 )
 from bop_forklift_adapt.control.reference import REFERENCE_NAMES
-from bop_forklift_adapt.demonstrations import (
-    EpisodePlan,
-    OperatorVariability,
-    record_episode,
-    start_pose_at,
-    yard_scene,
-)
 from bop_forklift_adapt.perception_watchdog import PerceptionWatchdog, WatchdogConfig
 from bop_forklift_adapt.platform import ForkliftExecutionPlatform
 from bop_forklift_adapt.sim.actuators import ForkState
-from bop_forklift_adapt.sim.simulator import ForkliftSimulator
 from bop_forklift_adapt.sim.vehicle import VehicleState
-from bop_forklift_adapt.skill_io import scene_places
-from bop_forklift_adapt.world import SceneSpec, default_scene
+from bop_forklift_adapt.world import SceneSpec
+from platforms.forklift_replay import DOMAIN, ReplaySkill, record_load_demo
 
 from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 from bop_core.oracle import build_layout, reduce_action
 from bop_core.planning.model import Atom
-from bop_core.planning.pddl_io import parse_domain
-
-DOMAIN = parse_domain("""(define (domain forklift) (:requirements :strips)
-  (:predicates (forklift_at ?l) (at ?p ?l) (loaded_pallet ?p) (misplaced ?p))
-  (:action load_pallet :parameters (?p ?l)
-    :precondition (and (forklift_at ?l) (at ?p ?l))
-    :effect (and (loaded_pallet ?p) (not (at ?p ?l)))))""")
-PLAN = EpisodePlan(arrangement={"pallet_a": "site_pallet_a", "pallet_b": "zone_2"},
-                   pallet="pallet_a", target="zone_1", start="site_pallet_b")
-
-
-class ReplaySkill:
-    """Replays recorded (reduced) actions; terminates after the last."""
-
-    def __init__(self, actions: np.ndarray):
-        self.actions = np.asarray(actions, dtype=float)
-        self.reset()
-
-    def reset(self) -> None:
-        self.step = 0
-
-    def select_action(self, obs: np.ndarray) -> np.ndarray:
-        action = self.actions[min(self.step, len(self.actions) - 1)]
-        self.step += 1
-        return action
-
-    def termination(self, history: np.ndarray) -> float:
-        return float(self.step >= len(self.actions))
 
 
 @pytest.fixture(scope="module")
 def load_demo():
-    rng = np.random.default_rng(6)
-    v = OperatorVariability()
-    scene = yard_scene(default_scene(), PLAN.arrangement, rng, v)
-    sim = ForkliftSimulator(scene)
-    sim.reset(seed=1, start=start_pose_at(scene_places(scene)[PLAN.start], rng, v,
-                                          sim.config.forks))
-    demos = record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
-    return next(d for d in demos if d.ground_truth["skill"] == "load_pallet")
+    return record_load_demo()
 
 
 def _setup(load_demo, watchdog: bool = True):
