@@ -43,7 +43,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -57,10 +57,17 @@ from bop_core.errors import (
 from bop_core.geometry import Pose, PoseEstimate
 from bop_core.graph.model import TransitionGraph
 from bop_core.grounding import Grounding, GroundingError, ground_entities
-from bop_core.oracle import ObservationLayout, OracleError, build_observation, expand_action
+from bop_core.oracle import (
+    ObservationLayout,
+    OracleError,
+    build_observation,
+    entity_keys,
+    expand_action,
+)
 from bop_core.planning.model import Atom, Domain, GroundAction, Plan, State
 from bop_core.planning.pddl_io import check_state
 from bop_core.planning.problems import problem_from_atoms
+from bop_core.skills.anchored import decode_policy_action
 
 FailedModule = Literal["perception", "grounding", "planning", "skill", "platform"]
 LOG_FILE = "execution.jsonl"
@@ -279,6 +286,14 @@ class _OperatorFailure(Exception):
         self.module = module
         self.reason = reason
         self.outcome = outcome
+
+
+class _Frames(NamedTuple):
+    """World poses ``(4, 4)`` of the end effector and of the layout's action anchor
+    (``None`` without one) at the observation's time."""
+
+    ee: np.ndarray
+    anchor: np.ndarray | None
 
 
 def _pose_from_row(row: np.ndarray, channel: str) -> Pose:
@@ -560,7 +575,9 @@ class Executor:
         return estimates
 
     def _observation(self, layout: ObservationLayout, binding: Mapping[str, str],
-                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any]]:
+                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any], _Frames]:
+        """The oracle observation, the raw platform channels and the poses an anchored
+        layout decodes its actions with."""
         raw = self.platform.observe()
         if self.config.ee_channel not in raw:
             raise PerceptionError(f"the platform's observation has no channel "
@@ -570,7 +587,11 @@ class Executor:
         obs = build_observation(layout, poses, ee, binding, grounding=grounding)
         if not np.isfinite(obs).all():
             raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
-        return obs, raw
+        anchor = None
+        if layout.action_anchor is not None:
+            key = entity_keys(layout, binding, grounding)[layout.action_anchor]
+            anchor = poses[key].as_matrix()
+        return obs, raw, _Frames(ee.as_matrix(), anchor)
 
     def _clamp(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         if not np.isfinite(action).all():
@@ -610,7 +631,7 @@ class Executor:
         policy.reset()
         history: deque[np.ndarray] = deque(maxlen=self.config.history_length)
         try:
-            obs, raw = self._observation(layout, binding, grounding)
+            obs, raw, frames = self._observation(layout, binding, grounding)
         except BopError as exc:  # sensors, malformed poses, an observation the oracle refuses
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
@@ -625,7 +646,10 @@ class Executor:
             phase_name = getattr(policy, "phase_name", None)
             try:
                 reduced = np.asarray(policy.select_action(obs), dtype=float)
-                full = expand_action(layout, reduced)
+                if layout.action_anchor is None:
+                    full = expand_action(layout, reduced)
+                else:
+                    full = decode_policy_action(layout, reduced, frames.ee, frames.anchor)
                 sent, clamped = self._clamp(full)
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
@@ -635,7 +659,7 @@ class Executor:
                 raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
             steps += 1
             try:
-                next_obs, raw = self._observation(layout, binding, grounding)
+                next_obs, raw, frames = self._observation(layout, binding, grounding)
             except BopError as exc:
                 raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) \
                     from exc

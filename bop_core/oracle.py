@@ -110,6 +110,11 @@ class ObservationLayout(BaseModel):
     action_names: tuple[str, ...] = ()
     complementary_to: str | None = None
     base_fingerprint: str | None = None
+    #: The entity whose frame the policy's planar target is expressed in
+    #: (:mod:`bop_core.skills.anchored`); ``None``: actions in the end-effector frame.
+    action_anchor: str | None = None
+    #: The action dims ``(x, y, yaw)`` of that planar target (with ``action_anchor``).
+    anchor_pose_dims: tuple[int, ...] = ()
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ObservationLayout:
@@ -135,6 +140,14 @@ class ObservationLayout(BaseModel):
                              f"[0, {self.action_size})")
         if not dims:
             raise ValueError("active_action_dims must not be empty")
+        if self.action_anchor is not None:
+            if self.action_anchor not in self.entities:
+                raise ValueError(f"action_anchor {self.action_anchor!r} is not one of the "
+                                 f"entities {self.entities}")
+            if len(self.anchor_pose_dims) != 3 or \
+                    not set(self.anchor_pose_dims) <= set(self.active_action_dims):
+                raise ValueError(f"anchor_pose_dims {self.anchor_pose_dims} must be three "
+                                 f"active action dims (active {self.active_action_dims})")
         if self.action_names and len(self.action_names) != self.action_size:
             raise ValueError(f"{len(self.action_names)} action_names for action_size "
                              f"{self.action_size}")
@@ -143,8 +156,13 @@ class ObservationLayout(BaseModel):
     # --- identity -----------------------------------------------------------------------
     @property
     def fingerprint(self) -> str:
-        """SHA-256 (hex) of the canonical JSON of this layout."""
-        canonical = json.dumps(self.model_dump(mode="json"), sort_keys=True,
+        """SHA-256 (hex) of the canonical JSON of this layout (an unanchored layout hashes
+        without the anchor fields, as layouts saved before they existed)."""
+        data = self.model_dump(mode="json")
+        if data.get("action_anchor") is None:
+            data.pop("action_anchor", None)
+            data.pop("anchor_pose_dims", None)
+        canonical = json.dumps(data, sort_keys=True,
                                separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
 
@@ -423,6 +441,13 @@ def _track_of(grounding: Any) -> dict[str, str] | None:
                               f"same entity {entity!r}; rho must be a bijection")
         inverse[entity] = track
     return inverse
+
+
+def entity_keys(layout: ObservationLayout, binding: Mapping[str, str], grounding: Any = None
+                ) -> dict[str, str]:
+    """Layout entity -> the key of its pose (the bound entity name, or its track id when
+    ``grounding`` is given), as :func:`build_observation` resolves them."""
+    return _resolve(layout, binding, _track_of(grounding))
 
 
 def _pose_stack(value: Any, name: str, needs_rotation: bool) -> np.ndarray:

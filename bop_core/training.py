@@ -68,6 +68,7 @@ from bop_core.oracle import (
 )
 from bop_core.planning.model import Action, Domain
 from bop_core.segmentation import SegmentationConfig, SkillSegmentation, segment_skill
+from bop_core.skills.anchored import AnchoredActions
 from bop_core.skills.corrective import CorrectiveAugmentation
 
 LIBRARY_FORMAT = "bop.skill_library"
@@ -100,6 +101,8 @@ class TrainingConfig(BaseModel):
     recorded phases (``Demonstration.metadata["phases"]``, ``[name, first sample]`` pairs)
     that are not part of the skill: each demonstration is trained on from the sample after
     the last one recorded in such a phase (:func:`trim_leading_phases`).
+    ``anchored_actions`` re-expresses the planar action target in the frame of the entity
+    the skill acts on (:mod:`bop_core.skills.anchored`; off by default).
     ``threads`` sets
     torch's intra-op threads while training (``None`` keeps torch's setting; 1 is fastest
     on a small shared CPU).
@@ -119,6 +122,7 @@ class TrainingConfig(BaseModel):
     rotation_axes: tuple[str, ...] | None = None
     axes_by_label: dict[str, tuple[str, ...]] = {}
     corrective: CorrectiveAugmentation = CorrectiveAugmentation()
+    anchored_actions: AnchoredActions = AnchoredActions()
     trim_leading_phases: tuple[str, ...] = ()
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
@@ -327,11 +331,13 @@ def _pose_stack(demo: Demonstration, channel: str) -> np.ndarray:
     return stack
 
 
-def demonstration_observations(demo: Demonstration, layout: ObservationLayout,
-                               binding: Mapping[str, str], config: TrainingConfig,
-                               offset: tuple[float, float, float] | None = None) -> np.ndarray:
-    """The oracle observations ``(T, d)`` of one demonstration under ``binding``; with
-    ``offset`` those of its corrective copy with the end effector displaced by it
+def demonstration_poses(demo: Demonstration, layout: ObservationLayout,
+                        binding: Mapping[str, str], config: TrainingConfig,
+                        offset: tuple[float, float, float] | None = None
+                        ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """World pose stacks ``(T, 4, 4)`` of the end effector and of every layout entity
+    (keyed by entity name under ``binding``) of one demonstration; with ``offset`` those
+    of its corrective copy with the end effector displaced by it
     (:mod:`bop_core.skills.corrective`)."""
     ee = _pose_stack(demo, config.ee_channel)
     poses = {}
@@ -344,7 +350,51 @@ def demonstration_observations(demo: Demonstration, layout: ObservationLayout,
         corrective = config.corrective
         ee, poses = displaced_poses(ee, poses, offset, corrective.carried_motion,
                                     corrective.carried_window)
+    return ee, poses
+
+
+def demonstration_observations(demo: Demonstration, layout: ObservationLayout,
+                               binding: Mapping[str, str], config: TrainingConfig,
+                               offset: tuple[float, float, float] | None = None) -> np.ndarray:
+    """The oracle observations ``(T, d)`` of one demonstration under ``binding``; with
+    ``offset`` those of its corrective copy (:func:`demonstration_poses`)."""
+    ee, poses = demonstration_poses(demo, layout, binding, config, offset)
     return build_observation_sequence(layout, poses, ee, binding)
+
+
+def policy_actions(demo: Demonstration, actions: np.ndarray, layout: ObservationLayout,
+                   binding: Mapping[str, str], config: TrainingConfig,
+                   offset: tuple[float, float, float] | None = None) -> np.ndarray:
+    """The policy's training targets for control references ``actions (T, m)`` of ``demo``
+    (or of its corrective copy at ``offset``): the active dims, or with an anchored layout
+    the target in the anchor's frame (:func:`bop_core.skills.anchored.policy_targets`)."""
+    if layout.action_anchor is None:
+        return reduce_action(layout, actions)
+    from bop_core.skills.anchored import policy_targets
+
+    ee, poses = demonstration_poses(demo, layout, binding, config, offset)
+    anchor = binding.get(layout.action_anchor, layout.action_anchor)
+    return policy_targets(layout, actions, ee, poses[anchor])
+
+
+def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
+                  bindings: Sequence[DemonstrationBinding], config: TrainingConfig
+                  ) -> ObservationLayout:
+    """``layout`` with the anchor of its actions (:func:`~bop_core.skills.anchored.
+    choose_anchor`) when ``config.anchored_actions`` is enabled, else unchanged."""
+    anchored = config.anchored_actions
+    if not anchored.enabled:
+        return layout
+    from bop_core.skills.anchored import check_pose_dims, choose_anchor
+
+    check_pose_dims(layout.operator, layout.active_action_dims, anchored.pose_dims)
+    stacks = []
+    for demo, b in zip(demos, bindings, strict=True):
+        ee, poses = demonstration_poses(demo, layout, b.binding, config)
+        stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
+    anchor = choose_anchor(layout.operator, layout.entities, stacks, anchored)
+    return layout.model_copy(update={"action_anchor": anchor,
+                                     "anchor_pose_dims": tuple(anchored.pose_dims)})
 
 
 # --- fingerprints and markers ---------------------------------------------------------------
@@ -599,6 +649,7 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
                           offset_axes=offset_axes, relative_transform=config.relative_transform,
                           relative_axes=relative_axes, rotation_axes=config.rotation_axes)
     bindings = list(bindings)
+    layout = anchor_layout(layout, demos, bindings, config)
     if augment is not None:
         extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,
                                                  augment, tell)
@@ -607,7 +658,8 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
         demos, bindings = demos + extra, bindings + extra_bindings
     observations = [demonstration_observations(d, layout, b.binding, config)
                     for d, b in zip(demos, bindings, strict=True)]
-    actions = [reduce_action(layout, d.actions) for d in demos]
+    actions = [policy_actions(d, d.actions, layout, b.binding, config)
+               for d, b in zip(demos, bindings, strict=True)]
     segmentation = segment_skill(demos, config.segmentation,
                                  n_phases=config.n_phases.get(action.name))
     ids = [d.id for d in demos]
@@ -649,7 +701,7 @@ def _corrective_copies(operator: str, demos: Sequence[Demonstration],
             observations.append(demonstration_observations(demo, layout, binding.binding,
                                                            config, offset))
             full = relabel_planar_actions(demo.actions, offset, corrective.pose_action_dims)
-            actions.append(reduce_action(layout, full))
+            actions.append(policy_actions(demo, full, layout, binding.binding, config, offset))
             ids.append(f"{demo.id}~corrective{k}")
             segmentations.append(seg.model_copy(update={"demonstration_id": ids[-1]}))
     return observations, actions, ids, segmentations

@@ -145,3 +145,30 @@ def test_relations_ground_the_pallet_and_the_place_the_forklift_is_at():
                                 relations, allow_extra_detections=True)
     assert grounding.mapping == {"pallet_a": "pallet_a", "site_pallet_a": "site_pallet_a"}
     assert not grounding.ambiguous
+
+
+def test_yard_perception_keeps_a_moved_pallet_under_its_id_and_drops_its_old_landmark():
+    from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController
+
+    platform = ForkliftExecutionPlatform(start=(6.0, 3.0, 0.0))
+    platform.reset(seed=4)
+    platform.settle(4)
+    seen: list[dict[str, np.ndarray]] = []
+
+    def sense(_reference, _phase) -> None:
+        platform.pallet_perception.update()
+        seen.append({e.track_id: e.pose.translation for e in platform.perception.pallets()})
+
+    controller = ClassicalLoadUnloadController(platform.simulator, record=sense)
+    assert controller.load("pallet_a").outcome.strong
+    loaded = len(seen)
+    assert controller.unload("pallet_a", "zone_1").outcome.strong
+    truth = platform.simulator.truth().pallets["pallet_a"].pose.translation
+    for frame in seen[loaded:]:  # carried, set down, backed away from: always pallet_a
+        assert "pallet_a" in frame
+    assert np.linalg.norm(seen[-1]["pallet_a"][:2] - truth[:2]) < 0.15
+    # no phantom pallet where pallet_a stood before it was picked up
+    for frame in seen[loaded:]:
+        assert not [t for t in frame if t not in ("pallet_a", "pallet_b")], frame.keys()
+    platform.reset(seed=4)
+    assert platform.perception._released == {} and platform.perception._picked_landmarks == {}

@@ -43,7 +43,8 @@ SAVED_MARKERS = ("config.json", "automaton.json")
 
 
 def layout_as_dict(layout: Mapping[str, Any] | BaseModel | None) -> dict[str, Any]:
-    """The observation layout as a plain JSON-able dict (pydantic records are dumped).
+    """The observation layout as a plain JSON-able dict (pydantic records are dumped;
+    an unset action anchor is left out, so layouts saved before anchors existed match).
 
     Raises :class:`PolicyError` when the layout holds something JSON cannot represent.
     """
@@ -53,6 +54,8 @@ def layout_as_dict(layout: Mapping[str, Any] | BaseModel | None) -> dict[str, An
         data: Any = layout.model_dump(mode="json")
     else:
         data = dict(layout)
+    if "action_anchor" in data and data["action_anchor"] is None:
+        data = {k: v for k, v in data.items() if k not in ("action_anchor", "anchor_pose_dims")}
     try:
         json.dumps(data, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:

@@ -65,6 +65,7 @@ from bop_core.oracle import (
     residual_layout,
 )
 from bop_core.planning.model import Action
+from bop_core.skills.anchored import with_plain_values
 from bop_core.skills.automaton import AutomatonStepInfo, SkillAutomaton
 from bop_core.training import TrainingConfig
 
@@ -129,6 +130,23 @@ def _without_offsets(layout: ObservationLayout, drop: Mapping[str, tuple[str, ..
             position += len(axes)
     return ObservationLayout.model_validate({**layout.model_dump(), "fields": fields,
                                              "observation_size": position})
+
+
+def _widen_anchored(base_layout: ObservationLayout, layout: ObservationLayout,
+                    vector: np.ndarray) -> np.ndarray:
+    """An anchored policy action of ``base_layout`` as one of ``layout`` (same anchor, a
+    superset of plain active dims; the added ones zero)."""
+    from bop_core.skills.anchored import ANCHORED_POSE_NAMES
+
+    pose = len(ANCHORED_POSE_NAMES)
+    base_plain = [d for d in base_layout.active_action_dims
+                  if d not in base_layout.anchor_pose_dims]
+    plain = [d for d in layout.active_action_dims if d not in layout.anchor_pose_dims]
+    out = np.zeros(pose + len(plain))
+    out[:pose] = vector[:pose]
+    for k, dim in enumerate(base_plain):
+        out[pose + plain.index(dim)] = vector[pose + k]
+    return out
 
 
 def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
@@ -371,15 +389,20 @@ class ComplementarySkill:
             raise PolicyError(f"{self.spec.operator}: {self.phase_name} used its "
                               f"{self._max_steps()} steps")
         obs = np.asarray(obs, dtype=float)
-        base = expand_action(self.base_layout, np.asarray(
-            self.base.phases[self._phase].policy.select_action(obs)))
+        base_vector = np.asarray(self.base.phases[self._phase].policy.select_action(obs))
         residual = expand_action(self.residual_layout, np.asarray(
             self.residual.phases[self._phase].policy.select_action(obs[self._obs_index])))
-        base[self._dims] = residual[self._dims]
         self._steps += 1
         self._info = AutomatonStepInfo(step=self._steps, phase=self._phase,
                                        phase_name=self.phase_name, phase_step=self._steps,
                                        threshold=0.5)
+        if self.layout.action_anchor is not None:
+            # the base acts in its anchor's frame; the residual dims are plain ones
+            return with_plain_values(self.layout, _widen_anchored(
+                self.base_layout, self.layout, base_vector),
+                {int(d): float(residual[d]) for d in self._dims})
+        base = expand_action(self.base_layout, base_vector)
+        base[self._dims] = residual[self._dims]
         return reduce_action(self.layout, base)
 
     def termination(self, history: np.ndarray) -> float:

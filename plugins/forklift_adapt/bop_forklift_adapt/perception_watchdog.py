@@ -215,7 +215,10 @@ class ReleasedPalletMemory:
         return memory
 
     def reset(self) -> None:
-        """Forget held pallets (call after a platform reset)."""
+        """Forget held pallets (call after a platform reset; resets the wrapped one too)."""
+        inner_reset = getattr(self.inner, "reset", None)
+        if callable(inner_reset):
+            inner_reset()
         self._on_forks: dict[str, PoseEstimate] = {}
         self._held: dict[str, tuple[PoseEstimate, float]] = {}
 

@@ -272,6 +272,9 @@ class ForkliftPlatform:
                              forks=forks, scene=scene)
         if self.perception_enabled:
             self.pallet_perception.restart()
+        if self.perception is not self.pallet_perception and \
+                callable(getattr(self.perception, "reset", None)):
+            self.perception.reset()
         self._ready = True
         self._stopped = False
 
@@ -403,6 +406,9 @@ class ForkliftPlatform:
 
 #: Distance (m) within which a mapped pallet's ID label is read (it is the pallet there).
 ID_READ_RANGE_M = 1.0
+#: Longest time (s) a pallet just set down is reported at its last pose on the forks while
+#: the map has not confirmed it yet.
+RELEASE_HOLD_S = 30.0
 
 
 class YardPerception:
@@ -414,8 +420,17 @@ class YardPerception:
     :meth:`ForkliftExecutionPlatform.settle` after a reset before grounding.
     """
 
-    def __init__(self, platform: ForkliftPlatform):
+    def __init__(self, platform: ForkliftPlatform, release_hold_s: float = RELEASE_HOLD_S):
         self.platform = platform
+        self.release_hold_s = release_hold_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget what the forks held and picked up (the platform calls it on reset)."""
+        self._on_forks: dict[str, PoseEstimate] = {}
+        self._released: dict[str, tuple[PoseEstimate, float]] = {}
+        self._picked_landmarks: dict[str, np.ndarray] = {}  # landmark -> its xy at pickup
+        self._landmark_names: dict[str, str] = {}
 
     def pallets(self) -> list[PoseEstimate]:
         """The pallets as ``T_world_pallet``, track id = the pallet's id.
@@ -426,6 +441,12 @@ class YardPerception:
         seen on the ground. Identity: each mapped pallet is named by the ID label the
         camera reads on it (in the simulator: the pallet nearest the mapped pose, within
         ``ID_READ_RANGE_M``); an unreadable one keeps its landmark id.
+
+        Object permanence around the forks: a pallet just set down is reported at its last
+        pose on the forks until the map confirms it under its name (at most
+        ``release_hold_s`` seconds; the camera sees it late, or from too close), and the
+        landmark a pallet was mapped as before the forks picked it up is dropped (the
+        robot took it away; the map would keep it where it stood).
         """
         sim = self.platform.simulator
         carried = {b.id: b for b in sim.pallets if b.carried}
@@ -447,17 +468,45 @@ class YardPerception:
                                         label=PALLET_LABEL, timestamp=sim.time)
         for pallet in mapper.pallet_map(confirmed_only=True):
             position = pallet.pose.as_matrix()[:2, 3]
+            picked_at = self._picked_landmarks.get(pallet.landmark_id)
+            if picked_at is not None:
+                if float(np.linalg.norm(position - picked_at)) < ID_READ_RANGE_M / 2:
+                    continue  # still where the pallet was picked up from
+                del self._picked_landmarks[pallet.landmark_id]  # re-observed elsewhere
             nearest = min(sim.pallets, key=lambda b: float(np.linalg.norm(b.pose[:2, 3]
                                                                           - position)))
             readable = float(np.linalg.norm(nearest.pose[:2, 3] - position)) <= \
                 ID_READ_RANGE_M
+            if readable and nearest.id in carried:
+                self._picked_landmarks[pallet.landmark_id] = position
+                continue
+            if readable:
+                self._landmark_names[pallet.landmark_id] = nearest.id
+            elif self._landmark_names.get(pallet.landmark_id) in carried:
+                self._picked_landmarks[pallet.landmark_id] = position
+                continue
             name = nearest.id if readable else pallet.landmark_id
             if name in out:
-                continue  # the carried pallet, or a duplicate landmark of one pallet
+                continue  # a duplicate landmark of one pallet
             out[name] = PoseEstimate(pose=pallet.pose, frame=WORLD_FRAME, track_id=name,
                                      label=pallet.label, covariance=pallet.covariance,
                                      timestamp=sim.time)
-        return list(out.values())
+        return list(self._with_released(out, set(carried)).values())
+
+    def _with_released(self, out: dict[str, PoseEstimate], carried: set[str]
+                       ) -> dict[str, PoseEstimate]:
+        """``out`` plus the pallets set down since the map last confirmed them."""
+        time = self.platform.simulator.time
+        for pallet, estimate in self._on_forks.items():
+            if pallet not in carried:
+                self._released[pallet] = (estimate, time + self.release_hold_s)
+        self._on_forks = {name: out[name] for name in carried if name in out}
+        for pallet, (estimate, until) in list(self._released.items()):
+            if pallet in out or pallet in carried or time > until:
+                del self._released[pallet]
+                continue
+            out[pallet] = estimate.model_copy(update={"timestamp": time})
+        return out
 
     def places(self) -> list[PoseEstimate]:
         """Every place of the site map as ``T_world_place`` (exact, track id = name)."""

@@ -16,6 +16,12 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   10 unload demonstrations back up and come forward again); those maneuvers are not a
   function of the pose and the learned skill averaged them into aimless swerving. The
   skill is learned from the line drive on (align / place) and starts with it;
+- **anchored actions** (:mod:`bop_core.skills.anchored`): the policy predicts the fork-tip
+  target in the frame of the pallet (load), the drop-off place (unload) or the target place
+  (navigate), where the operator's line drives ask for one target (on the centre line,
+  heading along it) whatever the offset; in the fork-tip frame the same drives ask for a
+  different lateral reference at every offset, and 10 demonstrations left the held-out
+  ``dy`` error at 4 cm, more than the 6 cm pocket clearance allows;
 - **action chunks** (``horizon`` 16, 8 executed): the sub-policy commits to a motion
   instead of re-drawing a mode every period;
 - **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
@@ -35,6 +41,7 @@ import math
 from typing import Any
 
 from bop_core.segmentation import SegmentationConfig
+from bop_core.skills.anchored import AnchoredActions
 from bop_core.training import TrainingConfig
 
 #: Phases per skill: navigate is one motion; load is one line drive in + lift + retract
@@ -54,6 +61,9 @@ PLANAR_ROTATION_AXES = ("r00", "r10")
 #: Pallets are seen in the plane only: the map's pallet height is centimetre noise, the
 #: fork height comes exactly from the places (their relative z is minus the tip height).
 PLANAR_AXES_BY_LABEL = {"pallet": ("x", "y")}
+#: The control reference's planar target ``(dx, dy, dtheta)`` (fork-tip frame), anchored
+#: in the frame of the entity each skill acts on.
+REFERENCE_POSE_DIMS = (0, 1, 2)
 #: Corrective copies per demonstration and their offsets (m, m, rad): lateral and heading.
 CORRECTIVE = dict(copies=4, sigma=(0.0, 0.2, math.radians(11.5)))
 
@@ -76,7 +86,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         rotation_encoding="6d", rotation_axes=PLANAR_ROTATION_AXES,
         axes_by_label=dict(PLANAR_AXES_BY_LABEL), trim_leading_phases=TRIMMED_PHASES,
         segmentation=SegmentationConfig(min_size=5, smoothing=5),
-        n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1)
+        n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
+        anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},

@@ -181,6 +181,8 @@ class TruckAdaptation:
     place_parameter: str
     train_s: float
     skill_dir: Path | None = None
+    #: The new operator's parameter -> entity binding of the demonstration.
+    binding: dict[str, str] | None = None
 
 
 def _reference_valuation(learned: LearnedForklift, zone: str) -> State:
@@ -234,7 +236,7 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
     return TruckAdaptation(scene=scene, demonstration=demo, extension=extension, domain=domain,
                            skill=skill, pallet_parameter=pallet_p, place_parameter=place_p,
                            train_s=round(time.perf_counter() - started, 2),
-                           skill_dir=Path(out_dir) / NEW_OPERATOR)
+                           skill_dir=Path(out_dir) / NEW_OPERATOR, binding=binding)
 
 
 class _PhaseReplay:
@@ -274,7 +276,13 @@ def replayed_base_skill(adaptation: TruckAdaptation) -> ComplementarySkill:
         (adaptation.skill_dir / "segmentation.json").read_text(encoding="utf-8"))
     demo = adaptation.demonstration
     bounds = [0, *segmentation.segmentations[0].breakpoints, len(demo.actions)]
-    actions = reduce_action(skill.base_layout, demo.actions)
+    if skill.base_layout.action_anchor is None:
+        actions = reduce_action(skill.base_layout, demo.actions)
+    else:  # the base acts in its anchor's frame: replay the demonstration's targets there
+        from bop_core.training import TrainingConfig, policy_actions
+
+        actions = policy_actions(demo, demo.actions, skill.base_layout,
+                                 adaptation.binding or {}, TrainingConfig())
     phases = [SkillPhase(policy=_PhaseReplay(actions[a:b]), max_steps=3 * (b - a) + 60,
                          name=f"replay_{j}")
               for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))]

@@ -1,0 +1,207 @@
+"""Anchored actions: planar control references re-expressed in the frame of an entity.
+
+A platform whose control reference holds a planar target pose relative to the end
+effector (e.g. the forklift's ``[dx, dy, dtheta, ...]``: the fork-tip target of the next
+control period in the fork-tip frame) makes a policy learn, from few demonstrations, a
+function it only sees at a handful of relative poses: "steer toward the pallet's centre
+line" is a different ``dy`` for every lateral offset. Expressed in the frame of the entity
+the skill acts on (the *anchor*), the same demonstrations ask for almost one target: on the
+pallet's centre line, heading along it. This module converts both ways:
+
+- training (:func:`policy_targets`): ``T_A_target = T_W_A^-1 T_W_ee (dx, dy, dtheta)``, the
+  target's planar pose in the anchor frame ``A`` as ``x_A, y_A`` (m) and
+  ``cos theta_A, sin theta_A`` (continuous where the heading wraps), followed by the other
+  active action dims unchanged;
+- execution (:func:`decode_policy_action`): the same target read back into the end-effector
+  frame with the *current* poses of the end effector and the anchor, so an action chunk
+  keeps pointing at the same place in the anchor's frame while the robot moves.
+
+Planar means ``(x, y, yaw)`` in the world's ground plane: yaw is the heading of a frame's
+x axis (``atan2(R[1, 0], R[0, 0])``, a small pitch such as a mast tilt is ignored), and the
+references' pose dims compose as planar poses. 6-DoF anchoring is not implemented.
+
+The anchor of an operator (:func:`choose_anchor`) is one of its entities that the end
+effector does *not* carry at the start of its demonstrations, preferring the one the skill
+moves: for a load the pallet, for an unload the drop-off place (the pallet rides on the
+forks), for a navigation its target (the place nearest where it ends).
+The choice is stored in the layout (``ObservationLayout.action_anchor``) with the pose
+dims (``anchor_pose_dims``), so the executor decodes what the policy was trained on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from bop_core.oracle import OracleError
+
+#: Entries of the anchored pose block in the policy's action vector.
+ANCHORED_POSE_NAMES = ("x_anchor", "y_anchor", "cos_heading_anchor", "sin_heading_anchor")
+
+
+class AnchoredActions(BaseModel):
+    """Whether and how training anchors the actions (module docstring).
+
+    ``pose_dims`` are the control-reference entries that form the planar target
+    ``(x, y, yaw)`` in the end-effector frame (m, m, rad). An entity counts as carried at
+    a demonstration's start when, over the first ``carried_travel`` metres the end effector
+    moves, its pose relative to the end effector changes by less than ``carried_tolerance``
+    (m). ``anchors`` overrides the choice per operator name (the entity, e.g. ``"?x2"``).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    enabled: bool = False
+    pose_dims: tuple[int, int, int] = (0, 1, 2)
+    carried_travel: float = Field(0.2, gt=0)
+    carried_tolerance: float = Field(0.02, gt=0)
+    anchors: dict[str, str] = {}
+
+
+def planar_poses(stack: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` planar ``(x, y, yaw)`` (m, m, rad) of world poses ``(N, 4, 4)``."""
+    poses = np.asarray(stack, dtype=float).reshape(-1, 4, 4)
+    return np.stack([poses[:, 0, 3], poses[:, 1, 3],
+                     np.arctan2(poses[:, 1, 0], poses[:, 0, 0])], axis=1)
+
+
+def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar ``a (+) b`` row-wise for ``(N, 3)`` arrays."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
+                     a[:, 2] + b[:, 2]], axis=1)
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar ``a^-1 (+) b`` row-wise (``b`` in the frame of ``a``), yaw wrapped."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    yaw = b[:, 2] - a[:, 2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(yaw), np.cos(yaw))],
+                    axis=1)
+
+
+def _plain_dims(active: Sequence[int], pose_dims: Sequence[int]) -> list[int]:
+    return [d for d in active if d not in pose_dims]
+
+
+def check_pose_dims(operator: str, active: Sequence[int], pose_dims: Sequence[int]) -> None:
+    """Raise :class:`OracleError` unless every pose dim is an active action dim."""
+    missing = [d for d in pose_dims if d not in active]
+    if missing:
+        raise OracleError(f"operator {operator!r}: anchored pose dims {tuple(pose_dims)} are "
+                          f"not all active (active {tuple(active)}, missing {missing}); "
+                          "turn anchored actions off for it or demonstrate planar motion")
+
+
+def policy_action_size(layout) -> int:
+    """Size of the policy's action vector for ``layout`` (one more than the active dims
+    when the layout anchors its actions: the heading becomes ``cos, sin``)."""
+    return layout.reduced_action_size + (1 if layout.action_anchor else 0)
+
+
+def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarray
+                   ) -> np.ndarray:
+    """The policy's training targets ``(T, policy_action_size)`` from control references
+    ``(T, action_size)`` with the end-effector and anchor world poses ``(T, 4, 4)`` at
+    each step (module docstring)."""
+    acts = np.asarray(actions, dtype=float)
+    pose_dims = list(layout.anchor_pose_dims)
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    if not (len(acts) == len(ee_planar) == len(anchor_planar)):
+        raise OracleError(f"operator {layout.operator!r}: {len(acts)} actions but "
+                          f"{len(ee_planar)} end-effector and {len(anchor_planar)} anchor poses")
+    target = _relative(anchor_planar, _compose(ee_planar, acts[:, pose_dims]))
+    plain = acts[:, _plain_dims(layout.active_action_dims, pose_dims)]
+    return np.concatenate([target[:, :2], np.cos(target[:, 2:3]), np.sin(target[:, 2:3]),
+                           plain], axis=1)
+
+
+def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray
+                         ) -> np.ndarray:
+    """The full control reference ``(action_size,)`` for one policy output (inverse of
+    :func:`policy_targets` at the current end-effector and anchor poses ``(4, 4)``); the
+    dims the oracle pruned are zero."""
+    vec = np.asarray(vector, dtype=float).reshape(-1)
+    if vec.shape != (policy_action_size(layout),):
+        raise OracleError(f"operator {layout.operator!r}: anchored policy action has shape "
+                          f"{vec.shape}, expected ({policy_action_size(layout)},) = "
+                          f"{ANCHORED_POSE_NAMES} + the other active dims")
+    heading = math.atan2(vec[3], vec[2])
+    target = np.array([[vec[0], vec[1], heading]])
+    ee_frame = _relative(planar_poses(ee), _compose(planar_poses(anchor), target))[0]
+    full = np.zeros(layout.action_size)
+    pose_dims = list(layout.anchor_pose_dims)
+    full[pose_dims] = ee_frame
+    full[_plain_dims(layout.active_action_dims, pose_dims)] = vec[4:]
+    return full
+
+
+def with_plain_values(layout, vector: np.ndarray, values: Mapping[int, float]) -> np.ndarray:
+    """``vector`` (a policy action of ``layout``) with the plain (non-pose) action dims in
+    ``values`` (full action index -> value) replaced."""
+    vec = np.array(vector, dtype=float, copy=True)
+    plain = _plain_dims(layout.active_action_dims, layout.anchor_pose_dims)
+    for dim, value in values.items():
+        if dim not in plain:
+            raise OracleError(f"operator {layout.operator!r}: action dim {dim} is not a plain "
+                              f"active dim of the anchored layout (plain: {plain})")
+        vec[len(ANCHORED_POSE_NAMES) + plain.index(dim)] = value
+    return vec
+
+
+def carried_at_start(ee: np.ndarray, entity: np.ndarray, travel: float, tolerance: float
+                     ) -> bool:
+    """Whether ``entity`` (world poses ``(T, 4, 4)``) rides with the end effector ``ee``
+    over its first ``travel`` metres of motion (module docstring); ``False`` when the end
+    effector never moves that far."""
+    positions = np.asarray(ee, dtype=float)[:, :3, 3]
+    moved = np.linalg.norm(positions[:, :2] - positions[0, :2], axis=1)
+    reach = np.nonzero(moved >= travel)[0]
+    if len(reach) == 0:
+        return False
+    end = int(reach[0]) + 1
+    rel = _relative(planar_poses(ee[:end]), planar_poses(entity[:end]))
+    change = np.linalg.norm(rel[:, :2] - rel[0, :2], axis=1).max()
+    return bool(change < tolerance)
+
+
+def choose_anchor(operator: str, entities: Sequence[str],
+                  demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
+                  config: AnchoredActions) -> str:
+    """The anchor entity of ``operator``: ``config.anchors[operator]`` if given, else,
+    among the ``entities`` that no demonstration carries at its start, the first the
+    skill moves (the object it acts on: a pallet being loaded), else the one nearest the
+    end effector where the demonstrations end (median planar distance: a navigation's
+    target rather than its start). ``demos`` holds one ``(ee stack, {entity: stack})`` per
+    demonstration. Raises :class:`OracleError` when every entity is carried."""
+    if operator in config.anchors:
+        anchor = config.anchors[operator]
+        if anchor not in entities:
+            raise OracleError(f"anchored actions: anchors[{operator!r}] = {anchor!r} is not one "
+                              f"of the operator's entities {tuple(entities)}")
+        return anchor
+    free = [e for e in entities
+            if not any(carried_at_start(ee, stacks[e], config.carried_travel,
+                                        config.carried_tolerance) for ee, stacks in demos)]
+    if not free:
+        raise OracleError(f"operator {operator!r}: every entity {tuple(entities)} moves with "
+                          "the end effector in its demonstrations, so none can anchor the "
+                          f"actions; set anchors[{operator!r}] or turn anchored actions off")
+
+    def moved(entity: str) -> bool:
+        return float(np.median([np.linalg.norm(stacks[entity][-1, :2, 3]
+                                               - stacks[entity][0, :2, 3])
+                                for _, stacks in demos])) > config.carried_tolerance
+
+    acted_on = [e for e in free if moved(e)]
+    if acted_on:
+        return acted_on[0]
+
+    def end_distance(entity: str) -> float:
+        return float(np.median([np.linalg.norm(ee[-1, :2, 3] - stacks[entity][-1, :2, 3])
+                                for ee, stacks in demos]))
+
+    return min(free, key=end_distance)

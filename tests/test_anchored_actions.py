@@ -1,0 +1,125 @@
+"""Anchored actions: planar targets in the frame of the entity a skill acts on."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bop_core.oracle import ObservationLayout, OracleError, build_layout
+from bop_core.planning.model import Action, Atom
+from bop_core.skills.anchored import (
+    AnchoredActions,
+    choose_anchor,
+    decode_policy_action,
+    planar_poses,
+    policy_action_size,
+    policy_targets,
+    with_plain_values,
+)
+from bop_core.skills.serialization import layout_fingerprint
+
+
+def planar(x: float, y: float, yaw: float) -> np.ndarray:
+    m = np.eye(4)
+    m[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    m[:2, 3] = (x, y)
+    return m
+
+
+def layout(anchor: str | None = "?a") -> ObservationLayout:
+    action = Action(name="load", parameters=("?a", "?b"),
+                    preconditions=(Atom("free", ("?a", "?b")),),
+                    add_effects=(Atom("held", ("?a",)),))
+    base = build_layout(action, action_demonstrations=[np.ones((3, 4))],
+                        action_names=["dx", "dy", "dtheta", "dz"])
+    if anchor is None:
+        return base
+    return base.model_copy(update={"action_anchor": anchor, "anchor_pose_dims": (0, 1, 2)})
+
+
+def test_targets_round_trip_and_line_drive_is_constant_in_the_anchor_frame():
+    lay = layout()
+    anchor = planar(10.0, 3.0, 0.3)
+    rng = np.random.default_rng(0)
+    rows, ees = [], []
+    for _ in range(20):  # tips off the pallet line, each aiming back onto it
+        along, lateral, yaw = rng.uniform(-3, -1), rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3)
+        tip = anchor @ planar(along, lateral, yaw)
+        target = anchor @ planar(along + 0.05, 0.0, 0.0)  # carrot on the line
+        rel = planar_poses(np.linalg.inv(tip) @ target)[0]
+        rows.append([*rel, 0.01])
+        ees.append(tip)
+    actions, ee = np.array(rows), np.stack(ees)
+    targets = policy_targets(lay, actions, ee, np.repeat(anchor[None], len(ee), 0))
+    assert targets.shape == (20, policy_action_size(lay)) == (20, 5)
+    # in the tip frame the lateral reference varies with the offset; anchored it is zero
+    assert np.ptp(actions[:, 1]) > 0.3
+    np.testing.assert_allclose(targets[:, 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(targets[:, 2:4], [[1.0, 0.0]] * 20, atol=1e-9)
+    for k in range(20):
+        full = decode_policy_action(lay, targets[k], ee[k], anchor)
+        np.testing.assert_allclose(full, actions[k], atol=1e-9)
+
+
+def test_decode_uses_the_current_anchor_pose():
+    lay = layout()
+    tip = planar(0.0, 0.0, 0.0)
+    vector = np.array([-1.0, 0.0, 1.0, 0.0, 0.0])  # 1 m before the anchor, on its axis
+    straight = decode_policy_action(lay, vector, tip, planar(2.0, 0.0, 0.0))
+    shifted = decode_policy_action(lay, vector, tip, planar(2.0, 0.5, 0.0))
+    np.testing.assert_allclose(straight[:3], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(shifted[:3], [1.0, 0.5, 0.0], atol=1e-12)
+    with pytest.raises(OracleError, match="expected \\(5,\\)"):
+        decode_policy_action(lay, vector[:4], tip, planar(2.0, 0.0, 0.0))
+
+
+def test_plain_values_replace_only_plain_dims():
+    lay = layout()
+    vec = with_plain_values(lay, np.zeros(5), {3: 0.2})
+    assert vec[4] == pytest.approx(0.2) and not vec[:4].any()
+    with pytest.raises(OracleError, match="not a plain"):
+        with_plain_values(lay, np.zeros(5), {1: 0.2})
+
+
+def _drive(carried: bool, steps: int = 40) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    ee = np.stack([planar(0.05 * t, 0.0, 0.0) for t in range(steps)])
+    pallet = ee @ planar(1.0, 0.0, 0.0) if carried else np.repeat(planar(3.0, 0, 0)[None],
+                                                                   steps, 0)
+    near = np.repeat(planar(0.05 * steps, 0.2, 0.0)[None], steps, 0)
+    far = np.repeat(planar(-5.0, 0.0, 0.0)[None], steps, 0)
+    return ee, {"?a": pallet, "?b": far, "?c": near}
+
+
+def test_choose_anchor_skips_carried_prefers_moved_then_nearest_at_the_end():
+    config = AnchoredActions(enabled=True)
+    carried = [_drive(carried=True)]
+    # ?a rides on the end effector -> excluded; ?c is where the motion ends
+    assert choose_anchor("unload", ("?a", "?b", "?c"), carried, config) == "?c"
+    ee, stacks = _drive(carried=False)
+    stacks["?a"] = stacks["?a"].copy()
+    stacks["?a"][-5:] = planar(3.0, 0.0, 0.0) @ planar(0.0, 0.0, 0.0)
+    stacks["?a"][-5:, 2, 3] = 0.1  # lifted at the end: moved, but only in z
+    assert choose_anchor("load", ("?b", "?c"), [(ee, stacks)], config) == "?c"
+    moved = stacks["?b"].copy()
+    moved[-5:, 0, 3] += 0.5  # pushed / picked up: the skill acts on it
+    assert choose_anchor("load", ("?b", "?c"), [(ee, {**stacks, "?b": moved})],
+                         config) == "?b"
+    assert choose_anchor("load", ("?b", "?c"), carried,
+                         AnchoredActions(enabled=True, anchors={"load": "?b"})) == "?b"
+    only_carried = [(ee, {"?a": ee @ planar(1.0, 0, 0)})]
+    with pytest.raises(OracleError, match="none can anchor"):
+        choose_anchor("carry", ("?a",), only_carried, config)
+
+
+def test_unanchored_layout_keeps_its_fingerprint():
+    lay = layout(anchor=None)
+    data = lay.model_dump(mode="json")
+    legacy = {k: v for k, v in data.items() if k not in ("action_anchor", "anchor_pose_dims")}
+    assert layout_fingerprint(lay) == layout_fingerprint(legacy)
+    assert layout_fingerprint(layout()) != layout_fingerprint(lay)
+    assert layout().fingerprint != lay.fingerprint
+    with pytest.raises(ValueError, match="action_anchor"):
+        ObservationLayout.model_validate({**data, "action_anchor": "?zzz",
+                                          "anchor_pose_dims": (0, 1, 2)})
