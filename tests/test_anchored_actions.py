@@ -57,6 +57,7 @@ def test_targets_round_trip_and_line_drive_is_constant_in_the_anchor_frame():
     # in the tip frame the lateral reference varies with the offset; anchored it is zero
     assert np.ptp(actions[:, 1]) > 0.3
     np.testing.assert_allclose(targets[:, 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(targets[:, 0], 0.05, atol=1e-9)  # the advance along the line
     np.testing.assert_allclose(targets[:, 2:4], [[1.0, 0.0]] * 20, atol=1e-9)
     for k in range(20):
         full = decode_policy_action(lay, targets[k], ee[k], anchor)
@@ -66,7 +67,7 @@ def test_targets_round_trip_and_line_drive_is_constant_in_the_anchor_frame():
 def test_decode_uses_the_current_anchor_pose():
     lay = layout()
     tip = planar(0.0, 0.0, 0.0)
-    vector = np.array([-1.0, 0.0, 1.0, 0.0, 0.0])  # 1 m before the anchor, on its axis
+    vector = np.array([1.0, 0.0, 1.0, 0.0, 0.0])  # 1 m on along the anchor axis, on it
     straight = decode_policy_action(lay, vector, tip, planar(2.0, 0.0, 0.0))
     shifted = decode_policy_action(lay, vector, tip, planar(2.0, 0.5, 0.0))
     np.testing.assert_allclose(straight[:3], [1.0, 0.0, 0.0], atol=1e-12)

@@ -200,3 +200,28 @@ def test_navigation_replans_when_the_vehicle_is_knocked_off_its_path():
     assert result.replans >= 1 and "off path" in result.replan_reasons
     assert result.reached, result.error
     assert not drive(replans=0).reached
+
+
+def test_navigation_with_run_in_ends_straight_on_the_goal_line():
+    from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
+
+    sim = ForkliftSimulator(OPEN_YARD)
+    sim.reset(seed=1, start=(0.0, 0.0, 0.0))
+    goal = (8.0, 3.0, math.radians(20.0))
+    tips: list[tuple[float, float, float, float]] = []
+    result = navigate_with_run_in(sim, goal, run_in=1.5,
+                                  on_period=lambda _r: tips.append(sim.fork_tip()))
+    assert result.reached, result.error
+    assert result.references.shape == (result.periods, 5) == (len(tips), 5)
+    e_x, e_y, e_theta = result.error
+    assert math.hypot(e_x, e_y) < 0.1 and abs(e_theta) < 0.05
+    # the last metre is driven straight along the goal's heading, on its line
+    final = np.array(tips)
+    last_metre = final[np.hypot(final[:, 0] - final[-1, 0], final[:, 1] - final[-1, 1]) < 1.0]
+    assert len(last_metre) > 10
+    headings = np.unwrap(last_metre[:, 2])
+    assert np.abs(headings - goal[2]).max() < math.radians(3.0)
+    normal = np.array([-math.sin(goal[2]), math.cos(goal[2])])
+    tip_goal = np.array(goal[:2]) + sim.config.forks.tip_x * np.array(
+        [math.cos(goal[2]), math.sin(goal[2])])
+    assert np.abs((last_metre[:, :2] - tip_goal) @ normal).max() < 0.05

@@ -9,9 +9,12 @@ the skill acts on (the *anchor*), the same demonstrations ask for almost one tar
 pallet's centre line, heading along it. This module converts both ways:
 
 - training (:func:`policy_targets`): ``T_A_target = T_W_A^-1 T_W_ee (dx, dy, dtheta)``, the
-  target's planar pose in the anchor frame ``A`` as ``x_A, y_A`` (m) and
+  target's planar pose in the anchor frame ``A``, as the advance along the anchor's x axis
+  ``x_A(target) - x_A(ee)`` (m), the absolute lateral position ``y_A`` (m) and
   ``cos theta_A, sin theta_A`` (continuous where the heading wraps), followed by the other
-  active action dims unchanged;
+  active action dims unchanged. The advance is incremental because a reference's distance
+  is also its speed (a few centimetres per period): an absolute ``x_A`` would carry the
+  network's error over the whole approach length into the speed;
 - execution (:func:`decode_policy_action`): the same target read back into the end-effector
   frame with the *current* poses of the end effector and the anchor, so an action chunk
   keeps pointing at the same place in the anchor's frame while the robot moves.
@@ -39,7 +42,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from bop_core.oracle import OracleError
 
 #: Entries of the anchored pose block in the policy's action vector.
-ANCHORED_POSE_NAMES = ("x_anchor", "y_anchor", "cos_heading_anchor", "sin_heading_anchor")
+ANCHORED_POSE_NAMES = ("advance_x_anchor", "y_anchor", "cos_heading_anchor",
+                       "sin_heading_anchor")
 
 
 class AnchoredActions(BaseModel):
@@ -114,9 +118,10 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
         raise OracleError(f"operator {layout.operator!r}: {len(acts)} actions but "
                           f"{len(ee_planar)} end-effector and {len(anchor_planar)} anchor poses")
     target = _relative(anchor_planar, _compose(ee_planar, acts[:, pose_dims]))
+    advance = target[:, 0] - _relative(anchor_planar, ee_planar)[:, 0]
     plain = acts[:, _plain_dims(layout.active_action_dims, pose_dims)]
-    return np.concatenate([target[:, :2], np.cos(target[:, 2:3]), np.sin(target[:, 2:3]),
-                           plain], axis=1)
+    return np.concatenate([advance[:, None], target[:, 1:2], np.cos(target[:, 2:3]),
+                           np.sin(target[:, 2:3]), plain], axis=1)
 
 
 def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray
@@ -130,8 +135,10 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
                           f"{vec.shape}, expected ({policy_action_size(layout)},) = "
                           f"{ANCHORED_POSE_NAMES} + the other active dims")
     heading = math.atan2(vec[3], vec[2])
-    target = np.array([[vec[0], vec[1], heading]])
-    ee_frame = _relative(planar_poses(ee), _compose(planar_poses(anchor), target))[0]
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    along = _relative(anchor_planar, ee_planar)[0, 0]
+    target = np.array([[along + vec[0], vec[1], heading]])
+    ee_frame = _relative(ee_planar, _compose(anchor_planar, target))[0]
     full = np.zeros(layout.action_size)
     pose_dims = list(layout.anchor_pose_dims)
     full[pose_dims] = ee_frame

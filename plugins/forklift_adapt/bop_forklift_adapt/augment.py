@@ -44,6 +44,7 @@ from bop_core.geometry import Pose
 from bop_forklift_adapt.control.prior import ForkliftControlPrior
 from bop_forklift_adapt.demonstrations import SkillRecorder, pallet_channel
 from bop_forklift_adapt.navigation.navigator import navigate
+from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
 from bop_forklift_adapt.platform import StateThresholds, nearest_place
 from bop_forklift_adapt.sim.actuators import ForkState, carriage_matrix, vehicle_pose_for_tip
 from bop_forklift_adapt.sim.contact import inverse_matrix
@@ -169,8 +170,9 @@ def _drive(demo: Demonstration, cfg: SimulatorConfig, starts: list[Planar], goal
         sim = replay_simulator(demo, cfg, begin, float(_row(demo, "forks", 0)[1]))
         recorder = SkillRecorder(sim, "navigate")
         try:
-            result = navigate(sim, goal, ignore=ignore, lift=lift,
-                              on_period=recorder.record_navigation, tolerance=(0.25, 0.12))
+            result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
+                                          on_period=recorder.record_navigation,
+                                          tolerance=(0.25, 0.12))
         except ControlError as exc:
             last_error = exc
             continue

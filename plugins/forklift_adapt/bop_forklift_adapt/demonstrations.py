@@ -64,7 +64,7 @@ from bop_core.errors import ControlError, DemonstrationError
 from bop_core.scenarios.forklift_symbolic import HINTS
 from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController, ClassicalParams
 from bop_forklift_adapt.control.reference import REFERENCE_NAMES, REFERENCE_UNITS
-from bop_forklift_adapt.navigation.navigator import navigate
+from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
 from bop_forklift_adapt.platform import symbolic_state
 from bop_forklift_adapt.sim.actuators import ForkParams, fork_tip_matrix, vehicle_pose_for_tip
 from bop_forklift_adapt.sim.planar import Planar, compose, planar_of_matrix
@@ -365,9 +365,9 @@ def _operator_navigate(sim: ForkliftSimulator, tip_goal: Planar, lift: float,
             "entities": [place, source], "place_pose": list(tip_goal),
             "lift": lift, "start_vehicle": list(start_vehicle), "goal_vehicle": list(goal),
             "carried": [b.id for b in sim.pallets if b.carried]}
-    result = navigate(sim, goal, ignore=ignore, lift=lift,
-                      on_period=recorder.record_navigation,
-                      tolerance=variability.arrival_tolerance)
+    result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
+                                  on_period=recorder.record_navigation,
+                                  tolerance=variability.arrival_tolerance)
     if not result.reached:
         raise ControlError(f"{demo_id}: operator navigation to {place} ended "
                            f"{result.error} off the goal")

@@ -72,6 +72,10 @@ class ClassicalParams(BaseModel):
     insert_tolerance: tuple[float, float] = (0.02, math.radians(1.5))
     retries: int = Field(default=2, ge=0)
     max_periods: int = Field(default=1200, ge=1)
+    #: The first approach is skipped when the fork tip already stands within (lateral m,
+    #: heading rad, along m from the standoff) of the approach pose: the line drive lines
+    #: it up from there, as an operator would, instead of a Hybrid A* manoeuvre.
+    skip_approach_within: tuple[float, float, float] = (0.25, math.radians(8.0), 0.6)
 
 
 class ClassicalRun(BaseModel):
@@ -166,6 +170,14 @@ class ClassicalLoadUnloadController:
                    self._apply, line, end, speed, lift, self.sim.config.control_period,
                    self.params.deceleration, update, self.params.max_periods)
 
+    def _near_approach(self, line: Planar) -> bool:
+        """Whether the fork tip stands near the approach pose ``standoff`` before
+        ``line`` (:attr:`ClassicalParams.skip_approach_within`)."""
+        lateral, heading, along = self.params.skip_approach_within
+        offset = relative(self._tip()[:3], line)
+        return (abs(offset[0] + self.params.standoff) <= along and abs(offset[1]) <= lateral
+                and abs(offset[2]) <= heading)
+
     def _back_out(self, distance: float, lift: float) -> None:
         """Reverse ``distance`` m along the line of the current heading through the
         *shifted* tines (a line drive keeps the tines on its line, so the shift stays put
@@ -194,10 +206,14 @@ class ClassicalLoadUnloadController:
         pallet_line()
 
         for attempt in range(p.retries + 1):
-            self._begin("approach" if attempt == 0 else "retry")
             line = pallet_line()
-            self._navigate_tip(compose(line, (-p.standoff, 0.0, 0.0)), entry, (),
-                               fallback_ignore=(pallet_id,))
+            if attempt == 0 and self._near_approach(line):
+                self._begin("settle")
+                self._settle_lift(entry)
+            else:
+                self._begin("approach" if attempt == 0 else "retry")
+                self._navigate_tip(compose(line, (-p.standoff, 0.0, 0.0)), entry, (),
+                                   fallback_ignore=(pallet_id,))
             self._begin("align")
             self._drive_line(pallet_line(), -p.face_gap, p.approach_speed, entry, pallet_line)
             line = tracker.estimate[:3]
@@ -237,11 +253,15 @@ class ClassicalLoadUnloadController:
         # where the (shifted) tines must be to put the pallet frame on the target: a line
         # drive puts the shifted tines on its line, whatever the shift ends up at
         tip_on_target = compose(target.tuple, relative((0.0, 0.0, 0.0), insertion_offset))
-        self._begin("approach")
-        self.localization.learn_heading = True
-        self._navigate_tip(compose(tip_on_target, (-p.standoff, 0.0, 0.0)), travel_lift,
-                           (pallet_id,))
-        self.localization.learn_heading = False
+        if self._near_approach(tip_on_target):
+            self._begin("settle")
+            self._settle_lift(travel_lift)
+        else:
+            self._begin("approach")
+            self.localization.learn_heading = True
+            self._navigate_tip(compose(tip_on_target, (-p.standoff, 0.0, 0.0)), travel_lift,
+                               (pallet_id,))
+            self.localization.learn_heading = False
         self._begin("place")
         self._drive_line(tip_on_target, 0.0, p.approach_speed, travel_lift)
         self._begin("lower")
