@@ -8,6 +8,7 @@ peak memory. Also times planning the paper's 8-operator forklift task (including
 start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
+        [--only REGEX] [--verbose]
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ def main() -> int:
     parser.add_argument("--graphs", type=Path, default=SHARED)
     parser.add_argument("--time-limit", type=float, default=120.0)
     parser.add_argument("--only", default=None, help="run only families matching this regex")
+    parser.add_argument("--verbose", action="store_true",
+                        help="print the solver's search trace (tiers, grounding, solving "
+                             "seconds, refutations), to see where the time goes")
     args = parser.parse_args()
     fams = families(args.graphs) if args.graphs.exists() else {}
     forklift, _ = forklift_state_graph()
@@ -63,9 +67,15 @@ def main() -> int:
             continue
         solver = ASPAbstractionSolver()
         start = time.perf_counter()
+
+        def trace(message: str, start: float = start) -> None:
+            print(f"  [{time.perf_counter() - start:7.2f} s] {message}", flush=True)
+
         try:
+            # the benchmark graphs are full state spaces: no partial fallback
             ab = solver.solve([graphs[0]], verify_graphs=graphs[1:],
-                              time_limit_s=args.time_limit)
+                              time_limit_s=args.time_limit, assume_complete=True,
+                              progress=trace if args.verbose else None)
         except Exception as exc:  # report and go on with the next family
             failures += 1
             print(f"{graphs[0].name:<18}{len(graphs[0].nodes):>6}{len(graphs[0].edges):>6}  "

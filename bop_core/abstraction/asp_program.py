@@ -85,6 +85,8 @@ def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
     roots, tree = spanning_forest(spec.graph)
     facts += [f"troot({i},{r})." for r in roots]
     facts += [f"tree({i},{a},{b},{label_ids[lab]})." for a, lab, b in tree]
+    # breadth-first position of each tree edge (by its child), for symmetry breaking
+    facts += [f"tord({i},{b},{t})." for t, (_, _, b) in enumerate(tree)]
     lo, hi = spec.object_range
     facts.append(f"cand({i},1..{hi}).")
     if lo == hi:

@@ -12,8 +12,11 @@ The search runs an outer loop over small hyperparameters, cheapest first:
   and literals) for up to ``optimize_time_s``.
 - Every model is checked by the independent verifier (``verify.py``) on every input
   graph; graphs given for verification only get their valuations from a multi-shot
-  fixed-model solve over a ball around node 0 whose candidates are confirmed by the
-  verifier (a refuted candidate is added as a nogood and the same grounding re-solved).
+  fixed-model solve over growing balls around node 0 (up to the whole graph) whose
+  candidates are confirmed by the verifier (a refuted candidate is added as a nogood and
+  the same grounding re-solved; after a few, the next wider ball is grounded).
+- Iterative deepening keeps a timed-out tier's grounded program (``clingo_call.py``) and
+  resumes it, learnt nogoods included, on the next pass instead of grounding it again.
   When a verification graph refutes the model, it joins the learning set (the
   learner-strips practice of learning on small instances and verifying on larger ones).
 
@@ -28,7 +31,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import clingo
 
@@ -41,6 +44,7 @@ from bop_core.abstraction.asp_program import (
     fixed_model_facts,
     graph_facts,
 )
+from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram, run_clingo
 from bop_core.abstraction.hints import EntityHints, hint_facts
 from bop_core.abstraction.types import Abstraction, AbstractionBounds
 from bop_core.abstraction.verify import verify_abstraction
@@ -49,20 +53,9 @@ from bop_core.graph.model import TransitionGraph
 from bop_core.planning.model import Atom, Domain
 
 Progress = Callable[[str], None]
-
-
-@dataclass
-class CallOutcome:
-    """Result of one clingo call."""
-
-    status: str  # "sat", "unsat" or "unknown" (time limit)
-    model: DecodedModel | None = None
-    first_model_s: float | None = None
-    best_model_s: float | None = None
-    optimum_proven: bool = False
-    seconds: float = 0.0
-    ground_s: float = 0.0
-    drops: list[tuple[int, int, int, int]] = field(default_factory=list)
+_run_clingo = run_clingo  # one-shot solve (kept under its former name)
+__all__ = ["ASPAbstractionSolver", "CallOutcome", "SearchConfig", "ball_subgraph",
+           "check_graph", "grounding_estimate", "simplify_domain", "unobserved_transitions"]
 
 
 @dataclass(frozen=True)
@@ -74,64 +67,6 @@ class SearchConfig:
     def __str__(self) -> str:
         return (f"objects<={self.objects} predicates<={self.predicates} "
                 f"action_arity<={self.action_arity}")
-
-
-def _run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str],
-                call_time_s: float, optimize_time_s: float, threads: int,
-                domain_name: str, total_s: float | None = None) -> CallOutcome:
-    """Ground and solve once; stop ``optimize_time_s`` after the first model, and in any
-    case ``total_s`` after solving began (when given). ``BOP_CLINGO_OPTIONS`` (environment,
-    space-separated clingo options, e.g. ``--opt-strategy=usc``) is appended for
-    experiments with the solver's configuration."""
-    import os
-
-    extra = os.environ.get("BOP_CLINGO_OPTIONS", "").split()
-    ctl = clingo.Control(([f"--parallel-mode={threads}", "--opt-mode=opt"] if threads > 1
-                          else ["--opt-mode=opt"]) + extra)
-    for path in files:
-        ctl.load(path)
-    ctl.add("base", [], "\n".join(programs))
-    start = time.perf_counter()
-    ctl.ground([("base", [])])
-    ground_s = time.perf_counter() - start
-    outcome = CallOutcome(status="unknown", ground_s=ground_s)
-    best: dict = {}
-    t0 = time.perf_counter()
-
-    def on_model(model: clingo.Model) -> None:
-        now = time.perf_counter() - t0
-        if outcome.first_model_s is None:
-            outcome.first_model_s = now
-        best["symbols"] = model.symbols(shown=True)
-        best["cost"] = list(model.cost)
-        outcome.best_model_s = now
-
-    with ctl.solve(on_model=on_model, async_=True) as handle:
-        deadline = t0 + call_time_s
-        finished = False
-        while not finished:
-            now = time.perf_counter()
-            limit = deadline if outcome.first_model_s is None else min(
-                deadline + optimize_time_s, t0 + outcome.first_model_s + optimize_time_s)
-            if total_s is not None:
-                limit = min(limit, t0 + total_s)
-            if now >= limit:
-                break
-            finished = handle.wait(min(0.05, limit - now))
-        if not finished:
-            handle.cancel()
-        result = handle.get()
-    outcome.seconds = time.perf_counter() - t0
-    if best:
-        outcome.status = "sat"
-        outcome.optimum_proven = bool(result.exhausted)
-        outcome.model = decode_model(best["symbols"], labels, domain_name)
-        outcome.model.cost = best["cost"]
-        outcome.drops = [tuple(a.number for a in s.arguments)
-                         for s in best["symbols"] if s.name == "drop"]
-    elif result.unsatisfiable:
-        outcome.status = "unsat"
-    return outcome
 
 
 def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
@@ -146,7 +81,8 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
 
 def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int,
                        bound_parameters: int = 0, nodes: int = 0) -> float:
-    """Rough size of the ground successor constraints: edges x groundings x ground atoms.
+    """Rough size of the ground successor constraints: edges x groundings x (ground atoms
+    over a grounding's objects, plus the objects; see ``encodings/strips.lp``).
 
     With entity hints binding ``bound_parameters`` parameters of every edge, an edge has
     only ``n ** (k - bound)`` groundings; the applicability rules (``nodes`` x all
@@ -154,7 +90,8 @@ def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int,
     """
     n = max(config.objects, 1)
     free = max(config.action_arity - bound_parameters, 0)
-    atoms = config.predicates * n ** pred_arity
+    # per (edge, grounding): the atoms over the grounding's objects, and its objects
+    atoms = config.predicates * min(n, max(config.action_arity, 1)) ** pred_arity + n
     return edges * n ** free * atoms + nodes * n ** config.action_arity * config.predicates
 
 
@@ -426,7 +363,7 @@ class ASPAbstractionSolver:
         each further refutation widens the ball, until the whole graph is learned from.
         """
         previous = next((g for g in learning if g.name.startswith(refuted.name + "[r=")), None)
-        radius = self._balls[previous.name][0] + 1 if previous is not None else 2
+        radius = self._balls[previous.name][0] + 1 if previous is not None else 1
         ball, interior = ball_subgraph(refuted, radius)
         if previous is not None:
             learning.remove(previous)
@@ -510,6 +447,9 @@ class ASPAbstractionSolver:
                                      edges=sum(len(g.edges) for g in learning), bound=bound))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         refuted: set[SearchConfig] = set()
+        # grounded tiers that ran out of time, kept for the next pass to resume (learnt
+        # nogoods and all) while their estimated size fits twice max_ground_size
+        grounded: dict[SearchConfig, tuple[GroundedProgram, float]] = {}
         call_time = self.call_time_s
         # iterative deepening: pass j tries the first j + 2 tiers with base * 2**j seconds
         # each, so small models get more time before larger (costlier) tiers are grounded;
@@ -545,12 +485,25 @@ class ASPAbstractionSolver:
                     # one tier (e.g. pinned by hints): no restarts, and the time left
                     # optimises the model (sparse partial graphs need it)
                     limit = optimize = total = remaining
-                say(f"{mode}: trying {config} for up to {limit:.0f} s")
-                out = _run_clingo(programs, [encoding_path("strips.lp")], labels, limit,
-                                  optimize, self.threads, self.domain_name, total_s=total)
+                resumed = config in grounded
+                say(f"{mode}: {'resuming' if resumed else 'trying'} {config} for up to "
+                    f"{limit:.0f} s")
+                if resumed:
+                    program, size = grounded.pop(config)
+                else:
+                    program = GroundedProgram(programs, [encoding_path("strips.lp")],
+                                              self.threads)
+                    size = grounding_estimate(sum(len(g.edges) for g in learning), config,
+                                              bounds.max_predicate_arity,
+                                              nodes=sum(len(g.nodes) for g in learning))
+                out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
                 tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
-                             f"(grounding {out.ground_s:.2f} s)")
+                             + ("(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"))
                 say(tried[-1])
+                if out.status == "unknown" and \
+                        sum(v for _, v in grounded.values()) + size <= 2 * self.max_ground_size:
+                    grounded[config] = (program, size)
+                del program
                 if out.status == "unsat":
                     refuted.add(config)
                 elif out.status == "sat":
@@ -619,32 +572,55 @@ class ASPAbstractionSolver:
         and checking the isomorphism. Returns None when no object count up to
         ``max_objects`` works.
         """
-        sub, complete = ball_subgraph(graph, radius)
         label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
         degree = _max_out_degree(graph)
         max_k = max((len(a.parameters) for a in domain.actions), default=0)
         bits = math.log2(max(len(graph.nodes), 1))
         fluent_atoms = sum(1 for _ in domain.predicates)
+        pred_arity = max((p.arity for p in domain.predicates), default=0)
+        # growing balls: a refuted candidate widens the ball (more constraints, fewer
+        # wrong root valuations); on the whole graph every solution is an explanation
+        balls = []
+        for r in range(radius, len(graph.nodes) + 1):
+            sub, complete = ball_subgraph(graph, r)
+            if not balls or len(sub.nodes) > len(balls[-1][0].nodes):
+                balls.append((sub, complete))
+            if len(sub.nodes) == len(graph.nodes):
+                break
+        per_ball = max(1, max_candidates // len(balls))
         for n in range(1, (max_objects or self.max_objects) + 1):
             if any(n ** max_k < d for d in degree.values()) or \
-                    fluent_atoms * n ** max((p.arity for p in domain.predicates), default=0) < bits:
+                    fluent_atoms * n ** pred_arity < bits:
                 continue
-            if deadline is not None and time.perf_counter() > deadline:
-                return None
-            pred_arity = max((p.arity for p in domain.predicates), default=0)
-            if grounding_estimate(len(sub.edges), SearchConfig(n, len(domain.predicates), max_k),
-                                  pred_arity) > self.max_ground_size:
+            config = SearchConfig(n, len(domain.predicates), max_k)
+            if grounding_estimate(len(balls[0][0].edges), config, pred_arity) > \
+                    self.max_ground_size:
                 return None  # larger object counts only grow the program
-            programs = bound_facts(labels, len(domain.predicates), 2, max_k)
-            programs += graph_facts(GraphFacts(sub, 1, complete, (n, n)), label_ids)
-            programs += fixed_model_facts(domain, labels)
-            found = self._cegar_root(programs, labels, graph, domain, n, max_candidates,
-                                     deadline)
-            if found is not None:
-                return found
+            for index, (sub, complete) in enumerate(balls):
+                if deadline is not None and time.perf_counter() > deadline:
+                    return None
+                if index > 0 and grounding_estimate(len(sub.edges), config, pred_arity) > \
+                        self.max_ground_size:
+                    break
+                programs = bound_facts(labels, len(domain.predicates), 2, max_k)
+                programs += graph_facts(GraphFacts(sub, 1, complete, (n, n)), label_ids)
+                programs += fixed_model_facts(domain, labels)
+                last = index == len(balls) - 1
+                found, status = self._cegar_root(programs, labels, graph, domain, n,
+                                                 max_candidates if last else per_ball,
+                                                 deadline)
+                if found is not None:
+                    return found
+                if status == "unsat":
+                    break  # a ball's constraints are implied by the graph's: next n
         return None
 
     def _cegar_root(self, programs, labels, graph, domain, n, max_candidates, deadline):
+        """Root valuations of a fixed-model solve, confirmed by the verifier on ``graph``.
+
+        Returns ``(valuations and objects, "found")``, or ``(None, status)`` with status
+        "unsat" (no root valuation left), "exhausted" (``max_candidates`` refuted) or
+        "timeout"."""
         ctl = clingo.Control(["--opt-mode=ignore"])
         ctl.load(encoding_path("strips.lp"))
         ctl.load(encoding_path("fixed_model.lp"))
@@ -653,31 +629,33 @@ class ASPAbstractionSolver:
         objects = [f"o{k}" for k in range(1, n + 1)]
         for attempt in range(max_candidates):
             if deadline is not None and time.perf_counter() > deadline:
-                return None
+                return None, "timeout"
             root: list = []
 
             def on_model(model: clingo.Model, root: list = root) -> None:
+                # the root valuation, and the objects and arities it is decoded over
                 root[:] = [s for s in model.symbols(shown=True)
-                           if s.name == "val" and s.arguments[1].number == 0]
+                           if (s.name == "val" and s.arguments[1].number == 0)
+                           or s.name in ("obj", "parity")]
 
             result = ctl.solve(on_model=on_model)
             if not result.satisfiable:
-                return None
+                return None, "unsat"
             decoded = decode_model(root, labels, domain.name)
             s0 = decoded.node_states.get(1, {}).get(0, frozenset())
             # a wrong root valuation may reach a huge state space: stop past the graph's size
             verdict = verify_abstraction(graph, domain, objects, {0: s0},
                                          max_states=len(graph.nodes) + 1)
             if verdict.ok:
-                return dict(verdict.valuations), objects
+                return (dict(verdict.valuations), objects), "found"
             # exclude this root valuation and re-solve on the same grounding
             chosen = {(s.arguments[2].number, s.arguments[3].number, s.arguments[4].number)
-                      for s in root}
+                      for s in root if s.name == "val"}
             body = ", ".join(f"val(1,0,{p},{a},{b})" for p, a, b in sorted(chosen)) or "#true"
             part = f"cut{attempt}"
             ctl.add(part, [], f":- {body}, #count {{ P,A,B : val(1,0,P,A,B) }} = {len(chosen)}.")
             ctl.ground([(part, [])])
-        return None
+        return None, "exhausted"
 
     # ------------------------------------------------------------------ diagnosis
     def _no_model_error(self, learning, labels, bounds, tried, say) -> AbstractionError:

@@ -99,8 +99,26 @@ gatom(I,P,O,O2) :- obj(I,O), obj(I,O2), parity(P,2).
 1 { tmap(I,N,M,L,(A,B,C)) : tup(I,L,(A,B,C)), hfit(I,N,M,L,1,A), hfit(I,N,M,L,2,B),
                                 hfit(I,N,M,L,3,C) } 1 :- tree(I,N,M,L).
 emap(I,N,M,L,T) :- tmap(I,N,M,L,T).
+% (the deletes of the tree edge are collected per edge first, so inertia grounds over
+% tree edges x ground atoms, not tree edges x groundings x ground atoms)
+tdel(I,N,M,P,O1,O2) :- tmap(I,N,M,L,T), delg(I,L,T,P,O1,O2).
 val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), addg(I,L,T,P,O1,O2).
-val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), val(I,N,P,O1,O2), not delg(I,L,T,P,O1,O2).
+val(I,M,P,O1,O2) :- tree(I,N,M,L), val(I,N,P,O1,O2), not tdel(I,N,M,P,O1,O2).
+% Object symmetry: without hints or types, objects are interchangeable, so only models
+% whose objects are numbered in order of first use along the tree groundings (tord/3:
+% breadth-first position of the tree edge into a node; positions 3T+K for parameter K)
+% are kept. Any model becomes such a model by renaming its objects.
+#defined tord/3.
+anyhint :- hint(_,_,_,_,_,_).
+anyhint :- otype(_,_,_).
+touse(I,O,3*T+1) :- tmap(I,N,M,L,(O,_,_)), tord(I,M,T), O > 0.
+touse(I,O,3*T+2) :- tmap(I,N,M,L,(_,O,_)), tord(I,M,T), O > 0.
+touse(I,O,3*T+3) :- tmap(I,N,M,L,(_,_,O)), tord(I,M,T), O > 0.
+spos(I,S) :- tord(I,_,T), S = 3*T+1..3*T+3.
+ubefore(I,O,S+1) :- touse(I,O,S), spos(I,S+1).
+ubefore(I,O,S+1) :- ubefore(I,O,S), spos(I,S+1).
+:- not anyhint, touse(I,O,S), O > 1, not ubefore(I,O-1,S).
+
 % static atoms have one value per graph
 sval(I,P,O1,O2) :- val(I,N,P,O1,O2), static(P), root(I,N).
 :- static(P), node(I,N), gatom(I,P,O1,O2), val(I,N,P,O1,O2), not sval(I,P,O1,O2).
@@ -127,11 +145,24 @@ delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 mapped(I,N,M,L) :- emap(I,N,M,L,_).
 :- edge(I,N,M,L), not drop(I,N,M,L), not mapped(I,N,M,L).
 :- emap(I,N,M,L,T), not app(I,N,L,T).
-% ... whose successor is exactly M (add wins over delete, as in PDDL)
-:- emap(I,N,M,L,T), gatom(I,P,O1,O2), val(I,M,P,O1,O2), not val(I,N,P,O1,O2),
-   not addg(I,L,T,P,O1,O2).
-:- emap(I,N,M,L,T), gatom(I,P,O1,O2), not val(I,M,P,O1,O2), val(I,N,P,O1,O2),
-   not delg(I,L,T,P,O1,O2).
+% ... whose successor is exactly M (add wins over delete, as in PDDL). An atom that
+% changes along the edge must be an effect: it may only mention the grounding's objects
+% (moved/4 against tobj/2), and among the atoms over those objects (tatom/4) the
+% changed ones are effects. This grounds over edges x groundings x (atoms over at most
+% three objects) instead of edges x groundings x all ground atoms.
+tobj(T,O) :- targ(T,X,O), X > 0.
+tatom(T,P,0,0) :- tup(_,_,T), parity(P,0).
+tatom(T,P,O,0) :- tobj(T,O), parity(P,1).
+tatom(T,P,O1,O2) :- tobj(T,O1), tobj(T,O2), parity(P,2).
+up(I,N,M,P,O1,O2) :- edge(I,N,M,_), gatom(I,P,O1,O2), val(I,M,P,O1,O2),
+                     not val(I,N,P,O1,O2).
+down(I,N,M,P,O1,O2) :- edge(I,N,M,_), gatom(I,P,O1,O2), not val(I,M,P,O1,O2),
+                       val(I,N,P,O1,O2).
+moved(I,N,M,O) :- up(I,N,M,_,O,_), O > 0.    moved(I,N,M,O) :- up(I,N,M,_,_,O), O > 0.
+moved(I,N,M,O) :- down(I,N,M,_,O,_), O > 0.  moved(I,N,M,O) :- down(I,N,M,_,_,O), O > 0.
+:- emap(I,N,M,L,T), moved(I,N,M,O), not tobj(T,O).
+:- emap(I,N,M,L,T), tatom(T,P,O1,O2), up(I,N,M,P,O1,O2), not addg(I,L,T,P,O1,O2).
+:- emap(I,N,M,L,T), tatom(T,P,O1,O2), down(I,N,M,P,O1,O2), not delg(I,L,T,P,O1,O2).
 :- emap(I,N,M,L,T), addg(I,L,T,P,O1,O2), not val(I,M,P,O1,O2).
 :- emap(I,N,M,L,T), delg(I,L,T,P,O1,O2), not addg(I,L,T,P,O1,O2), val(I,M,P,O1,O2).
 
