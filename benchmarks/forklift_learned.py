@@ -13,7 +13,9 @@ hints -> oracle -> diffusion sub-policies and termination predictors), then the 
 load -> navigate -> unload cycle is run from ``--trials`` reset poses (truncated Gaussian,
 sigma 0.4 m / 15 deg, reached by the navigation module). The classical hand-engineered
 baseline runs on the same reset poses in the same invocation. Printed per n: strong and
-soft success, the ratio to the baseline's strong rate, learning and evaluation seconds;
+soft success, the ratio to the baseline's strong rate, learning and evaluation seconds,
+and the learned load and unload alone (navigate executed by the navigation module towards
+the demonstrated goal, ``evaluate_cycle(..., navigation="module")``);
 with ``--long-horizon K`` also the two-pallet, two-zone task (operators, plan seconds,
 successes of K). Run directories stay under ``--out`` (reset-pose plots:
 ``<out>/n<k>/reset_poses.png``).
@@ -60,27 +62,30 @@ def main(argv: list[str] | None = None) -> int:
         summary, _ = evaluate_cycle(learned, args.trials, args.seed,
                                     step_limit=config.operator_step_limit)
         eval_s = time.perf_counter() - t0
+        moduled, _ = evaluate_cycle(learned, args.trials, args.seed,
+                                    step_limit=config.operator_step_limit, navigation="module")
         plot_reset_poses(summary, run_dir / "reset_poses.png", scene, "pallet_a",
                          title=f"n = {n}")
         long = None
         if args.long_horizon:
             long = run_long_horizon(learned, args.long_horizon, args.seed,
                                     step_limit=config.operator_step_limit)
-        rows.append((n, summary, learn_s, eval_s, long))
+        rows.append((n, summary, learn_s, eval_s, long, moduled))
     t0 = time.perf_counter()
     baseline = evaluate_skill(classical_cycle("zone_1"), args.trials, args.seed, "pallet_a",
                               scene)
     base_s = time.perf_counter() - t0
     print(f"\nforklift load-navigate-unload, {args.trials} trials per row (seed {args.seed})")
     print(f"{'demos/skill':>11} {'strong':>7} {'soft':>6} {'/baseline':>9} {'learn s':>8} "
-          f"{'eval s':>7}  long horizon")
-    for n, summary, learn_s, eval_s, long in rows:
+          f"{'eval s':>7}  long horizon | load/unload with module navigate: strong soft")
+    for n, summary, learn_s, eval_s, long, moduled in rows:
         ratio = summary.strong_rate / baseline.strong_rate if baseline.strong_rate else 0.0
         horizon = "-" if long is None else (f"{len(long.plan)} operators, plan "
                                             f"{long.plan_s:.2f} s, {sum(long.successes)}/"
                                             f"{len(long.successes)}")
         print(f"{n:>11} {summary.strong_rate:>7.0%} {summary.soft_rate:>6.0%} {ratio:>9.2f} "
-              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon}")
+              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon} | {moduled.strong_rate:.0%} "
+              f"{moduled.soft_rate:.0%}")
     print(f"{'classical':>11} {baseline.strong_rate:>7.0%} {baseline.soft_rate:>6.0%} "
           f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
     return 0

@@ -381,9 +381,10 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
                   bindings: Sequence[DemonstrationBinding], config: TrainingConfig
                   ) -> ObservationLayout:
     """``layout`` with the anchor of its actions (:func:`~bop_core.skills.anchored.
-    choose_anchor`) when ``config.anchored_actions`` is enabled, else unchanged."""
+    choose_anchor`) when ``config.anchored_actions`` is enabled for its operator, else
+    unchanged."""
     anchored = config.anchored_actions
-    if not anchored.enabled:
+    if not anchored.enabled or layout.operator in anchored.skip:
         return layout
     from bop_core.skills.anchored import check_pose_dims, choose_anchor
 

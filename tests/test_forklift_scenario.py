@@ -40,7 +40,8 @@ def test_every_stage_ran_and_the_report_shows_it(run):
                                          "(navigate zone_1 site_pallet_a)",
                                          "(unload_pallet pallet_a zone_1)"]
     assert len(summary["plans"]["long horizon (two pallets, two zones)"]) == 8
-    assert set(summary["success"]) == {"learned (n=3)", "classical baseline"}
+    assert set(summary["success"]) == {"learned (n=3)", "classical baseline",
+                                       "learned load/unload, module navigate"}
     assert summary["trials"]["classical baseline"] == 1
     assert status == (0 if summary["ok"] else 1)
     page = (out / "report.html").read_text()

@@ -53,7 +53,8 @@ class AnchoredActions(BaseModel):
     ``(x, y, yaw)`` in the end-effector frame (m, m, rad). An entity counts as carried at
     a demonstration's start when, over the first ``carried_travel`` metres the end effector
     moves, its pose relative to the end effector changes by less than ``carried_tolerance``
-    (m). ``anchors`` overrides the choice per operator name (the entity, e.g. ``"?x2"``).
+    (m). ``anchors`` overrides the choice per operator name (the entity, e.g. ``"?x2"``);
+    the operators named in ``skip`` keep their actions in the end-effector frame.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -62,6 +63,7 @@ class AnchoredActions(BaseModel):
     carried_travel: float = Field(0.2, gt=0)
     carried_tolerance: float = Field(0.02, gt=0)
     anchors: dict[str, str] = {}
+    skip: tuple[str, ...] = ()
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:

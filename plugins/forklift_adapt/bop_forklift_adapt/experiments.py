@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict
 
@@ -35,6 +36,9 @@ from bop_forklift_adapt.pipeline import LearnedForklift, node_truths
 from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
 from bop_forklift_adapt.sim.planar import compose
 from bop_forklift_adapt.sim.success import judge
+
+#: The vocabulary's navigation skill (the learned domain's operator of that name).
+NAVIGATE = "navigate"
 
 
 class TrueStateEvaluator:
@@ -65,6 +69,15 @@ def _skills(learned: LearnedForklift) -> dict[str, OperatorSkill]:
         raise BopError("the run has no trained skills; train them first (learn(train=True))")
     return {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name))
             for name in library.manifest.operators}
+
+
+def _module_navigation(learned: LearnedForklift, platform) -> OperatorSkill:
+    from bop_forklift_adapt.module_navigation import ModuleNavigationSkill, demonstrated_goal
+
+    layout = learned.library.layout(NAVIGATE)
+    goals = (demonstrated_goal(learned.recorded, carrying=False),
+             demonstrated_goal(learned.recorded, carrying=True))
+    return OperatorSkill(policy=ModuleNavigationSkill(platform, layout, goals), layout=layout)
 
 
 def cycle_truths(learned: LearnedForklift, pallet: str, target: str
@@ -101,8 +114,14 @@ def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Ex
 def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
                    pallet: str = "pallet_a", target: str = "zone_1",
                    distribution: ResetDistribution | None = None, step_limit: int = 2500,
-                   progress=None) -> tuple[EvaluationSummary, list[CycleTrial]]:
-    """``trials`` learned load -> navigate -> unload cycles (module docstring)."""
+                   progress=None, navigation: Literal["learned", "module"] = "learned"
+                   ) -> tuple[EvaluationSummary, list[CycleTrial]]:
+    """``trials`` learned load -> navigate -> unload cycles (module docstring).
+
+    ``navigation="module"`` executes the navigate operator with the platform's navigation
+    module towards the demonstrated goal
+    (:class:`~bop_forklift_adapt.module_navigation.ModuleNavigationSkill`), which measures
+    the learned load and unload skills on their own."""
     from bop_forklift_adapt.navigation.navigator import navigate
     from bop_forklift_adapt.platform import ForkliftExecutionPlatform
 
@@ -117,6 +136,8 @@ def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
     nominal = dist.nominal_tip(learned.scene, pallet)
     staging = compose(nominal, (-dist.staging_back, 0.0, 0.0))
     platform = ForkliftExecutionPlatform(learned.scene)
+    if navigation == "module":
+        skills = {**skills, NAVIGATE: _module_navigation(learned, platform)}
     executor = _executor(platform, learned, skills, step_limit)
     rows: list[CycleTrial] = []
     for index, offset in enumerate(dist.sample_offsets(trials, seed)):

@@ -175,6 +175,18 @@ class ForkliftScenario:
                                         if not t.strong and t.failure]
                 plot_reset_poses(cycle, out_dir / "reset_poses.png", learned.scene,
                                  "pallet_a", title=name)
+                # the learned load and unload on their own: navigate by the navigation
+                # module towards the demonstrated goal (not a learned policy)
+                t0 = time.perf_counter()
+                progress("learned load/unload with the navigation module as navigate")
+                moduled, _ = evaluate_cycle(learned, config.trials, config.seed,
+                                            step_limit=config.operator_step_limit,
+                                            navigation="module")
+                timings["evaluate load/unload (navigation module)"] = round(
+                    time.perf_counter() - t0, 1)
+                name = "learned load/unload, module navigate"
+                summary["success"][name] = (moduled.strong_rate, moduled.soft_rate)
+                summary["trials"][name] = len(moduled.trials)
                 t0 = time.perf_counter()
                 progress("classical baseline on the same reset poses")
                 baseline = evaluate_skill(classical_cycle("zone_1"), config.trials,

@@ -1,0 +1,123 @@
+"""The navigate operator executed by the platform's navigation module (an evaluation variant).
+
+Paper 4.2.2 treats navigation-based skills by their end points (K = 2: the motion planner
+connects start and goal). :class:`ModuleNavigationSkill` is a SkillPolicy for the learned
+``navigate`` operator that does exactly that at run time: its goal is *learned* from the
+navigate demonstrations, the mean final fork-tip pose in the frame of the target place
+(:func:`demonstrated_goal`), and the platform's navigation prior (Hybrid A* + path
+tracking, ending with the operators' straight run-in) drives there. It is used to measure
+the learned load and unload skills independently of the learned navigation policy
+(``evaluate_cycle(..., navigation="module")``); it is not a learned policy.
+
+The policy runs the whole drive inside its first :meth:`select_action` (the navigation
+module steps the simulator itself), then commands standstill and reports termination.
+Which entity is the target comes from the navigate layout's action anchor
+(:mod:`bop_core.skills.anchored`: the place nearest where the demonstrations end).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bop_core.errors import PolicyError
+from bop_core.oracle import ObservationLayout
+from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
+from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
+from bop_forklift_adapt.sim.planar import Planar, compose, relative
+
+
+def _planar(matrix: np.ndarray) -> Planar:
+    return (float(matrix[0, 3]), float(matrix[1, 3]), math.atan2(matrix[1, 0], matrix[0, 0]))
+
+
+def target_in_ee(layout: ObservationLayout, obs: np.ndarray, entity: str) -> Planar:
+    """The planar pose ``(x, y, yaw)`` of ``entity`` in the end-effector frame, read from an
+    observation with ``relative_translation`` (x, y) and ``relative_rotation`` (r00, r10)."""
+    values: dict[tuple[str, str], float] = {}
+    for f in layout.fields:
+        if f.entity == entity:
+            for k, axis in enumerate(f.axes):
+                values[(f.component, axis)] = float(obs[f.start + k])
+    try:
+        return (values[("relative_translation", "x")], values[("relative_translation", "y")],
+                math.atan2(values[("relative_rotation", "r10")],
+                           values[("relative_rotation", "r00")]))
+    except KeyError as exc:
+        raise PolicyError(f"module navigation: the {layout.operator!r} layout has no planar "
+                          f"relative pose of {entity!r} (missing {exc})") from exc
+
+
+def demonstrated_goal(demonstrations, carrying: bool, entity_channel: str = "pose.") -> Planar:
+    """Mean final fork-tip pose ``(x, y, yaw)`` in the target place's frame over the
+    navigate demonstrations (target = ``metadata["entities"][0]``) that drove with a
+    pallet on the forks (``carrying``) or without one: an operator stops further back
+    from a drop-off (the pallet sticks out ahead of the tines) than from a pallet."""
+    from bop_forklift_adapt.skill_io import EE_CHANNEL, pose_of_row
+
+    def pose_matrix(row: np.ndarray) -> np.ndarray:
+        return pose_of_row(row).as_matrix()
+
+    offsets = []
+    for demo in demonstrations:
+        if demo.ground_truth.get("skill") != "navigate" or \
+                bool(demo.metadata.get("carried")) != carrying:
+            continue
+        target = demo.metadata["entities"][0]
+        ee = pose_matrix(demo.observations[EE_CHANNEL][-1])
+        place = pose_matrix(demo.observations[entity_channel + target][-1])
+        offsets.append(relative(_planar(ee), _planar(place)))
+    if not offsets:
+        raise PolicyError("module navigation: no navigate demonstrations "
+                          f"{'with' if carrying else 'without'} a pallet on the forks to "
+                          "learn a goal from")
+    rows = np.array(offsets)
+    return (float(rows[:, 0].mean()), float(rows[:, 1].mean()),
+            math.atan2(np.sin(rows[:, 2]).mean(), np.cos(rows[:, 2]).mean()))
+
+
+class ModuleNavigationSkill:
+    """SkillPolicy: drive to the demonstrated goal with the navigation module (module
+    docstring). ``platform`` is the :class:`~bop_forklift_adapt.platform.ForkliftPlatform`
+    being executed on; ``goals`` the fork-tip goal in the target place's frame without
+    and with a pallet on the forks (the forks' load sensor: the simulator's carried flag).
+    """
+
+    def __init__(self, platform, layout: ObservationLayout, goals: tuple[Planar, Planar]):
+        if layout.action_anchor is None:
+            raise PolicyError("module navigation needs the navigate layout's action anchor to "
+                              "know the target place; train with anchored actions")
+        self.platform = platform
+        self.layout = layout
+        self.goals = goals
+        self.reset()
+
+    def reset(self) -> None:
+        self._place_world: Planar | None = None
+        self.reached: bool | None = None
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        if self._place_world is None:
+            place_in_tip = target_in_ee(self.layout, obs, self.layout.action_anchor)
+            self._place_world = compose(_planar(self.platform.fork_tip_estimate()),
+                                        place_in_tip)
+            sim = self.platform.simulator
+            carrying = any(b.carried for b in sim.pallets)
+            goal_tip = compose(self._place_world, self.goals[int(carrying)])
+            result = navigate_with_run_in(sim, vehicle_pose_for_tip(goal_tip, sim.config.forks))
+            if self.platform.perception_enabled:
+                self.platform.pallet_perception.update()
+            self.reached = result.reached
+        return self._standstill()
+
+    def _standstill(self) -> np.ndarray:
+        """The anchored policy action that decodes to "stay where you are": no advance, the
+        tip's own lateral position and heading in the target place's frame."""
+        tip_in_place = relative(_planar(self.platform.fork_tip_estimate()), self._place_world)
+        vector = np.zeros(self.layout.reduced_action_size + 1)
+        vector[1:4] = (tip_in_place[1], math.cos(tip_in_place[2]), math.sin(tip_in_place[2]))
+        return vector
+
+    def termination(self, history: np.ndarray) -> float:
+        return 1.0 if self._place_world is not None else 0.0
