@@ -289,11 +289,12 @@ class _OperatorFailure(Exception):
 
 
 class _Frames(NamedTuple):
-    """World poses ``(4, 4)`` of the end effector and of the layout's action anchor
-    (``None`` without one) at the observation's time."""
+    """World poses ``(4, 4)`` of the end effector, the layout's action anchor and height
+    anchor (``None`` without one) at the observation's time."""
 
     ee: np.ndarray
     anchor: np.ndarray | None
+    height_anchor: np.ndarray | None = None
 
 
 def _pose_from_row(row: np.ndarray, channel: str) -> Pose:
@@ -587,11 +588,13 @@ class Executor:
         obs = build_observation(layout, poses, ee, binding, grounding=grounding)
         if not np.isfinite(obs).all():
             raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
-        anchor = None
+        anchor = height = None
         if layout.action_anchor is not None:
-            key = entity_keys(layout, binding, grounding)[layout.action_anchor]
-            anchor = poses[key].as_matrix()
-        return obs, raw, _Frames(ee.as_matrix(), anchor)
+            keys = entity_keys(layout, binding, grounding)
+            anchor = poses[keys[layout.action_anchor]].as_matrix()
+            if layout.height_anchor is not None:
+                height = poses[keys[layout.height_anchor]].as_matrix()
+        return obs, raw, _Frames(ee.as_matrix(), anchor, height)
 
     def _clamp(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         if not np.isfinite(action).all():
@@ -649,7 +652,8 @@ class Executor:
                 if layout.action_anchor is None:
                     full = expand_action(layout, reduced)
                 else:
-                    full = decode_policy_action(layout, reduced, frames.ee, frames.anchor)
+                    full = decode_policy_action(layout, reduced, frames.ee, frames.anchor,
+                                                frames.height_anchor)
                 sent, clamped = self._clamp(full)
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc

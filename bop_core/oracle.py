@@ -55,6 +55,8 @@ ROTATION_AXES: dict[str, tuple[str, ...]] = {
     "rotvec": ("rx", "ry", "rz"),
 }
 LAYOUT_FORMAT_VERSION = 1
+#: Layout fields of anchored actions, left out of the fingerprint of an unanchored layout.
+ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "height_anchor")
 
 
 class OracleError(BopError):
@@ -115,6 +117,9 @@ class ObservationLayout(BaseModel):
     action_anchor: str | None = None
     #: The action dims ``(x, y, yaw)`` of that planar target (with ``action_anchor``).
     anchor_pose_dims: tuple[int, ...] = ()
+    #: The action dim holding a height change, encoded above ``height_anchor``.
+    anchor_height_dim: int | None = None
+    height_anchor: str | None = None
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ObservationLayout:
@@ -148,6 +153,13 @@ class ObservationLayout(BaseModel):
                     not set(self.anchor_pose_dims) <= set(self.active_action_dims):
                 raise ValueError(f"anchor_pose_dims {self.anchor_pose_dims} must be three "
                                  f"active action dims (active {self.active_action_dims})")
+        if self.anchor_height_dim is not None and (
+                self.action_anchor is None or self.height_anchor not in self.entities
+                or self.anchor_height_dim not in self.active_action_dims
+                or self.anchor_height_dim in self.anchor_pose_dims):
+            raise ValueError(f"anchor_height_dim {self.anchor_height_dim} needs an action "
+                             "anchor, a height_anchor among the entities and an active, "
+                             "non-pose action dim")
         if self.action_names and len(self.action_names) != self.action_size:
             raise ValueError(f"{len(self.action_names)} action_names for action_size "
                              f"{self.action_size}")
@@ -160,8 +172,8 @@ class ObservationLayout(BaseModel):
         without the anchor fields, as layouts saved before they existed)."""
         data = self.model_dump(mode="json")
         if data.get("action_anchor") is None:
-            data.pop("action_anchor", None)
-            data.pop("anchor_pose_dims", None)
+            for key in ANCHOR_FIELDS:
+                data.pop(key, None)
         canonical = json.dumps(data, sort_keys=True,
                                separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()

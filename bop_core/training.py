@@ -374,7 +374,10 @@ def policy_actions(demo: Demonstration, actions: np.ndarray, layout: Observation
 
     ee, poses = demonstration_poses(demo, layout, binding, config, offset)
     anchor = binding.get(layout.action_anchor, layout.action_anchor)
-    return policy_targets(layout, actions, ee, poses[anchor])
+    height = None
+    if layout.height_anchor is not None:
+        height = poses[binding.get(layout.height_anchor, layout.height_anchor)]
+    return policy_targets(layout, actions, ee, poses[anchor], height)
 
 
 def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
@@ -386,7 +389,7 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
     anchored = config.anchored_actions
     if not anchored.enabled or layout.operator in anchored.skip:
         return layout
-    from bop_core.skills.anchored import check_pose_dims, choose_anchor
+    from bop_core.skills.anchored import check_pose_dims, choose_anchor, choose_height_anchor
 
     check_pose_dims(layout.operator, layout.active_action_dims, anchored.pose_dims)
     stacks = []
@@ -394,8 +397,13 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
         ee, poses = demonstration_poses(demo, layout, b.binding, config)
         stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
     anchor = choose_anchor(layout.operator, layout.entities, stacks, anchored)
-    return layout.model_copy(update={"action_anchor": anchor,
-                                     "anchor_pose_dims": tuple(anchored.pose_dims)})
+    update: dict[str, Any] = {"action_anchor": anchor,
+                              "anchor_pose_dims": tuple(anchored.pose_dims)}
+    if anchored.height_dim is not None and anchored.height_dim in layout.active_action_dims:
+        update["anchor_height_dim"] = anchored.height_dim
+        update["height_anchor"] = choose_height_anchor(
+            layout.operator, layout.entities, stacks, anchor, anchored.carried_tolerance)
+    return ObservationLayout.model_validate({**layout.model_dump(), **update})
 
 
 # --- fingerprints and markers ---------------------------------------------------------------

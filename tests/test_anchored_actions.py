@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bop_core.oracle import ObservationLayout, OracleError, build_layout
+from bop_core.oracle import ANCHOR_FIELDS, ObservationLayout, OracleError, build_layout
 from bop_core.planning.model import Action, Atom
 from bop_core.skills.anchored import (
     AnchoredActions,
@@ -117,10 +117,30 @@ def test_choose_anchor_skips_carried_prefers_moved_then_nearest_at_the_end():
 def test_unanchored_layout_keeps_its_fingerprint():
     lay = layout(anchor=None)
     data = lay.model_dump(mode="json")
-    legacy = {k: v for k, v in data.items() if k not in ("action_anchor", "anchor_pose_dims")}
+    legacy = {k: v for k, v in data.items() if k not in ANCHOR_FIELDS}
     assert layout_fingerprint(lay) == layout_fingerprint(legacy)
     assert layout_fingerprint(layout()) != layout_fingerprint(lay)
     assert layout().fingerprint != lay.fingerprint
     with pytest.raises(ValueError, match="action_anchor"):
         ObservationLayout.model_validate({**data, "action_anchor": "?zzz",
                                           "anchor_pose_dims": (0, 1, 2)})
+
+
+def test_anchored_height_is_a_target_above_the_height_anchor():
+    lay = layout().model_copy(update={"anchor_height_dim": 3, "height_anchor": "?b"})
+    place = planar(2.0, 0.0, 0.0)
+    place[2, 3] = 0.5  # a support 0.5 m up
+    tips = np.stack([planar(0.1 * k, 0.0, 0.0) for k in range(4)])
+    tips[:, 2, 3] = [0.6, 0.6, 0.58, 0.56]
+    actions = np.array([[0.1, 0, 0, 0.0], [0.1, 0, 0, -0.02], [0.1, 0, 0, -0.02],
+                        [0.1, 0, 0, 0.0]])
+    targets = policy_targets(lay, actions, tips, np.repeat(place[None], 4, 0), place)
+    # holding, lowering, lowering, holding: target heights above the support
+    np.testing.assert_allclose(targets[:, 4], [0.1, 0.08, 0.06, 0.06], atol=1e-12)
+    # decoded against the current tip height: a constant target holds the height
+    now = tips[3].copy()
+    now[2, 3] = 0.57
+    full = decode_policy_action(lay, targets[3], now, place, place)
+    assert full[3] == pytest.approx(0.56 - 0.57)
+    with pytest.raises(OracleError, match="pass that entity's pose"):
+        decode_policy_action(lay, targets[3], now, place)

@@ -19,6 +19,12 @@ pallet's centre line, heading along it. This module converts both ways:
   frame with the *current* poses of the end effector and the anchor, so an action chunk
   keeps pointing at the same place in the anchor's frame while the robot moves.
 
+Height (``AnchoredActions.height_dim``, e.g. the forklift's ``dz``). A height *change* per
+period integrates the network's error (a bias of 3 mm per period lowers a carried pallet
+10 cm in 30 periods); anchored, the entry is the target height above the *height anchor*,
+an entity that stays put in every demonstration (a place), ``z_ee + dz - z_H``, and is
+decoded back with the current heights, so holding a height is predicting a constant.
+
 Planar means ``(x, y, yaw)`` in the world's ground plane: yaw is the heading of a frame's
 x axis (``atan2(R[1, 0], R[0, 0])``, a small pitch such as a mast tilt is ignored), and the
 references' pose dims compose as planar poses. 6-DoF anchoring is not implemented.
@@ -55,6 +61,8 @@ class AnchoredActions(BaseModel):
     moves, its pose relative to the end effector changes by less than ``carried_tolerance``
     (m). ``anchors`` overrides the choice per operator name (the entity, e.g. ``"?x2"``);
     the operators named in ``skip`` keep their actions in the end-effector frame.
+    ``height_dim`` (an action entry that changes the end effector's height, m) is encoded
+    as the target height above the height anchor (module docstring); ``None`` leaves it.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -64,6 +72,7 @@ class AnchoredActions(BaseModel):
     carried_tolerance: float = Field(0.02, gt=0)
     anchors: dict[str, str] = {}
     skip: tuple[str, ...] = ()
+    height_dim: int | None = None
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -108,8 +117,8 @@ def policy_action_size(layout) -> int:
     return layout.reduced_action_size + (1 if layout.action_anchor else 0)
 
 
-def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarray
-                   ) -> np.ndarray:
+def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                   height_anchor: np.ndarray | None = None) -> np.ndarray:
     """The policy's training targets ``(T, policy_action_size)`` from control references
     ``(T, action_size)`` with the end-effector and anchor world poses ``(T, 4, 4)`` at
     each step (module docstring)."""
@@ -121,13 +130,27 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
                           f"{len(ee_planar)} end-effector and {len(anchor_planar)} anchor poses")
     target = _relative(anchor_planar, _compose(ee_planar, acts[:, pose_dims]))
     advance = target[:, 0] - _relative(anchor_planar, ee_planar)[:, 0]
-    plain = acts[:, _plain_dims(layout.active_action_dims, pose_dims)]
+    plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
+    plain = acts[:, plain_dims].copy()
+    if layout.anchor_height_dim is not None:
+        column = plain_dims.index(layout.anchor_height_dim)
+        heights = np.asarray(ee, dtype=float).reshape(-1, 4, 4)[:, 2, 3]
+        plain[:, column] += heights - _heights(layout, height_anchor, len(acts))
     return np.concatenate([advance[:, None], target[:, 1:2], np.cos(target[:, 2:3]),
                            np.sin(target[:, 2:3]), plain], axis=1)
 
 
-def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray
-                         ) -> np.ndarray:
+def _heights(layout, height_anchor: np.ndarray | None, count: int) -> np.ndarray:
+    if height_anchor is None:
+        raise OracleError(f"operator {layout.operator!r}: the layout anchors its height dim "
+                          f"{layout.anchor_height_dim} to {layout.height_anchor!r}; pass that "
+                          "entity's pose")
+    heights = np.asarray(height_anchor, dtype=float).reshape(-1, 4, 4)[:, 2, 3]
+    return np.broadcast_to(heights, (count,)) if len(heights) == 1 else heights
+
+
+def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                         height_anchor: np.ndarray | None = None) -> np.ndarray:
     """The full control reference ``(action_size,)`` for one policy output (inverse of
     :func:`policy_targets` at the current end-effector and anchor poses ``(4, 4)``); the
     dims the oracle pruned are zero."""
@@ -145,6 +168,9 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     pose_dims = list(layout.anchor_pose_dims)
     full[pose_dims] = ee_frame
     full[_plain_dims(layout.active_action_dims, pose_dims)] = vec[4:]
+    if layout.anchor_height_dim is not None:
+        ee_height = float(np.asarray(ee, dtype=float).reshape(4, 4)[2, 3])
+        full[layout.anchor_height_dim] += float(_heights(layout, height_anchor, 1)[0]) - ee_height
     return full
 
 
@@ -214,3 +240,20 @@ def choose_anchor(operator: str, entities: Sequence[str],
                                 for ee, stacks in demos]))
 
     return min(free, key=end_distance)
+
+
+def choose_height_anchor(operator: str, entities: Sequence[str],
+                         demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
+                         preferred: str, tolerance: float) -> str:
+    """The height anchor of ``operator``: ``preferred`` (the planar anchor) when no
+    demonstration moves it by more than ``tolerance`` (m), else the first of ``entities``
+    that stays put in every demonstration. Raises :class:`OracleError` when all move."""
+    def still(entity: str) -> bool:
+        return all(float(np.linalg.norm(stacks[entity][:, :3, 3] - stacks[entity][0, :3, 3],
+                                        axis=1).max()) <= tolerance for _, stacks in demos)
+
+    for entity in (preferred, *[e for e in entities if e != preferred]):
+        if still(entity):
+            return entity
+    raise OracleError(f"operator {operator!r}: every entity {tuple(entities)} moves in its "
+                      "demonstrations; none can anchor the height (set height_dim=None)")

@@ -55,7 +55,9 @@ def layout_as_dict(layout: Mapping[str, Any] | BaseModel | None) -> dict[str, An
     else:
         data = dict(layout)
     if "action_anchor" in data and data["action_anchor"] is None:
-        data = {k: v for k, v in data.items() if k not in ("action_anchor", "anchor_pose_dims")}
+        from bop_core.oracle import ANCHOR_FIELDS
+
+        data = {k: v for k, v in data.items() if k not in ANCHOR_FIELDS}
     try:
         json.dumps(data, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:

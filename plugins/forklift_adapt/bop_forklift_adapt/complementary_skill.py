@@ -180,10 +180,13 @@ def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
         "base_fingerprint": base_layout.fingerprint})
     indices = tuple(names.index(n) for n in residual.dimension_names())
     active = tuple(sorted(set(base_layout.active_action_dims) | set(dims)))
+    height = {}
+    if base_layout.anchor_height_dim in dims:  # the residual commands the height change
+        height = {"anchor_height_dim": None, "height_anchor": None}
     executor = ObservationLayout.model_validate({
         **base_layout.model_dump(), "operator": new_layout.operator,
         "active_action_dims": active, "complementary_to": base_layout.operator,
-        "base_fingerprint": base_layout.fingerprint})
+        "base_fingerprint": base_layout.fingerprint, **height})
     return ResidualPlan(uncovered={k: tuple(v) for k, v in uncovered.items()},
                         layout=residual, executor_layout=executor,
                         observation_indices=indices, action_dims=dims)

@@ -77,6 +77,15 @@ def demonstrated_goal(demonstrations, carrying: bool, entity_channel: str = "pos
             math.atan2(np.sin(rows[:, 2]).mean(), np.cos(rows[:, 2]).mean()))
 
 
+def _relative_height(layout: ObservationLayout, obs: np.ndarray, entity: str | None) -> float:
+    """Height (m) of ``entity`` above the end effector, from its ``offset`` z (0 when the
+    layout has none or no entity is given)."""
+    for f in layout.fields:
+        if f.entity == entity and f.component == "offset" and "z" in f.axes:
+            return float(obs[f.start + f.axes.index("z")])
+    return 0.0
+
+
 class ModuleNavigationSkill:
     """SkillPolicy: drive to the demonstrated goal with the navigation module (module
     docstring). ``platform`` is the :class:`~bop_forklift_adapt.platform.ForkliftPlatform`
@@ -100,8 +109,10 @@ class ModuleNavigationSkill:
     def select_action(self, obs: np.ndarray) -> np.ndarray:
         if self._place_world is None:
             place_in_tip = target_in_ee(self.layout, obs, self.layout.action_anchor)
-            self._place_world = compose(_planar(self.platform.fork_tip_estimate()),
-                                        place_in_tip)
+            tip = self.platform.fork_tip_estimate()
+            self._place_world = compose(_planar(tip), place_in_tip)
+            self._height_anchor_z = float(tip[2, 3]) + _relative_height(
+                self.layout, obs, self.layout.height_anchor)
             sim = self.platform.simulator
             carrying = any(b.carried for b in sim.pallets)
             goal_tip = compose(self._place_world, self.goals[int(carrying)])
@@ -114,9 +125,15 @@ class ModuleNavigationSkill:
     def _standstill(self) -> np.ndarray:
         """The anchored policy action that decodes to "stay where you are": no advance, the
         tip's own lateral position and heading in the target place's frame."""
-        tip_in_place = relative(_planar(self.platform.fork_tip_estimate()), self._place_world)
+        tip = self.platform.fork_tip_estimate()
+        tip_in_place = relative(_planar(tip), self._place_world)
         vector = np.zeros(self.layout.reduced_action_size + 1)
         vector[1:4] = (tip_in_place[1], math.cos(tip_in_place[2]), math.sin(tip_in_place[2]))
+        if self.layout.anchor_height_dim is not None:  # hold the forks' height
+            plain = [d for d in self.layout.active_action_dims
+                     if d not in self.layout.anchor_pose_dims]
+            vector[4 + plain.index(self.layout.anchor_height_dim)] = \
+                float(tip[2, 3]) - self._height_anchor_z
         return vector
 
     def termination(self, history: np.ndarray) -> float:

@@ -21,7 +21,9 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   (navigate), where the operator's line drives ask for one target (on the centre line,
   heading along it) whatever the offset; in the fork-tip frame the same drives ask for a
   different lateral reference at every offset, and 10 demonstrations left the held-out
-  ``dy`` error at 4 cm, more than the 6 cm pocket clearance allows;
+  ``dy`` error at 4 cm, more than the 6 cm pocket clearance allows; the fork height is the
+  target height above the place (a per-period ``dz`` integrated the network's bias and set
+  a carried pallet down 1 m short of its drop-off);
 - **action chunks** (``horizon`` 16, 8 executed): the sub-policy commits to a motion
   instead of re-drawing a mode every period;
 - **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
@@ -64,6 +66,8 @@ PLANAR_AXES_BY_LABEL = {"pallet": ("x", "y")}
 #: The control reference's planar target ``(dx, dy, dtheta)`` (fork-tip frame), anchored
 #: in the frame of the entity each skill acts on.
 REFERENCE_POSE_DIMS = (0, 1, 2)
+#: The reference's fork height change ``dz``: anchored as the target height above a place.
+REFERENCE_HEIGHT_DIM = 3
 #: Corrective copies per demonstration and their offsets (m, m, rad): lateral and heading.
 CORRECTIVE = dict(copies=4, sigma=(0.0, 0.2, math.radians(11.5)))
 
@@ -87,7 +91,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         axes_by_label=dict(PLANAR_AXES_BY_LABEL), trim_leading_phases=TRIMMED_PHASES,
         segmentation=SegmentationConfig(min_size=5, smoothing=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
-        anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS))
+        anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
+                                         height_dim=REFERENCE_HEIGHT_DIM))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},
