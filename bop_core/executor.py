@@ -295,6 +295,7 @@ class _Frames(NamedTuple):
     ee: np.ndarray
     anchor: np.ndarray | None
     height_anchor: np.ndarray | None = None
+    held: np.ndarray | None = None
 
 
 def _pose_from_row(row: np.ndarray, channel: str) -> Pose:
@@ -588,13 +589,15 @@ class Executor:
         obs = build_observation(layout, poses, ee, binding, grounding=grounding)
         if not np.isfinite(obs).all():
             raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
-        anchor = height = None
+        anchor = height = held = None
         if layout.action_anchor is not None:
             keys = entity_keys(layout, binding, grounding)
             anchor = poses[keys[layout.action_anchor]].as_matrix()
             if layout.height_anchor is not None:
                 height = poses[keys[layout.height_anchor]].as_matrix()
-        return obs, raw, _Frames(ee.as_matrix(), anchor, height)
+            if layout.held_entity is not None:
+                held = poses[keys[layout.held_entity]].as_matrix()
+        return obs, raw, _Frames(ee.as_matrix(), anchor, height, held)
 
     def _clamp(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         if not np.isfinite(action).all():
@@ -653,7 +656,7 @@ class Executor:
                     full = expand_action(layout, reduced)
                 else:
                     full = decode_policy_action(layout, reduced, frames.ee, frames.anchor,
-                                                frames.height_anchor)
+                                                frames.height_anchor, frames.held)
                 sent, clamped = self._clamp(full)
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc

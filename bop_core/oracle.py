@@ -56,7 +56,8 @@ ROTATION_AXES: dict[str, tuple[str, ...]] = {
 }
 LAYOUT_FORMAT_VERSION = 1
 #: Layout fields of anchored actions, left out of the fingerprint of an unanchored layout.
-ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "height_anchor")
+ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "height_anchor",
+                 "held_entity")
 
 
 class OracleError(BopError):
@@ -120,6 +121,8 @@ class ObservationLayout(BaseModel):
     #: The action dim holding a height change, encoded above ``height_anchor``.
     anchor_height_dim: int | None = None
     height_anchor: str | None = None
+    #: The entity on the end effector whose target the planar action gives (or ``None``).
+    held_entity: str | None = None
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ObservationLayout:
@@ -160,6 +163,11 @@ class ObservationLayout(BaseModel):
             raise ValueError(f"anchor_height_dim {self.anchor_height_dim} needs an action "
                              "anchor, a height_anchor among the entities and an active, "
                              "non-pose action dim")
+        if self.held_entity is not None and (self.action_anchor is None or self.held_entity
+                                             not in self.entities
+                                             or self.held_entity == self.action_anchor):
+            raise ValueError(f"held_entity {self.held_entity!r} needs an action anchor and "
+                             "must be another of the entities")
         if self.action_names and len(self.action_names) != self.action_size:
             raise ValueError(f"{len(self.action_names)} action_names for action_size "
                              f"{self.action_size}")

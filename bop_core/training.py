@@ -374,10 +374,12 @@ def policy_actions(demo: Demonstration, actions: np.ndarray, layout: Observation
 
     ee, poses = demonstration_poses(demo, layout, binding, config, offset)
     anchor = binding.get(layout.action_anchor, layout.action_anchor)
-    height = None
+    height = held = None
     if layout.height_anchor is not None:
         height = poses[binding.get(layout.height_anchor, layout.height_anchor)]
-    return policy_targets(layout, actions, ee, poses[anchor], height)
+    if layout.held_entity is not None:
+        held = poses[binding.get(layout.held_entity, layout.held_entity)]
+    return policy_targets(layout, actions, ee, poses[anchor], height, held)
 
 
 def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
@@ -389,7 +391,12 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
     anchored = config.anchored_actions
     if not anchored.enabled or layout.operator in anchored.skip:
         return layout
-    from bop_core.skills.anchored import check_pose_dims, choose_anchor, choose_height_anchor
+    from bop_core.skills.anchored import (
+        carried_at_start,
+        check_pose_dims,
+        choose_anchor,
+        choose_height_anchor,
+    )
 
     check_pose_dims(layout.operator, layout.active_action_dims, anchored.pose_dims)
     stacks = []
@@ -403,6 +410,11 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
         update["anchor_height_dim"] = anchored.height_dim
         update["height_anchor"] = choose_height_anchor(
             layout.operator, layout.entities, stacks, anchor, anchored.carried_tolerance)
+    held = [e for e in layout.entities
+            if all(carried_at_start(ee, entity_stacks[e], anchored.carried_travel)
+                   for ee, entity_stacks in stacks)]
+    if held and anchored.steer_held:
+        update["held_entity"] = held[0]
     return ObservationLayout.model_validate({**layout.model_dump(), **update})
 
 

@@ -144,3 +144,24 @@ def test_anchored_height_is_a_target_above_the_height_anchor():
     assert full[3] == pytest.approx(0.56 - 0.57)
     with pytest.raises(OracleError, match="pass that entity's pose"):
         decode_policy_action(lay, targets[3], now, place)
+
+
+def test_held_entity_target_round_trips_and_ignores_the_offset_on_the_end_effector():
+    lay = layout().model_copy(update={"action_anchor": "?b", "held_entity": "?a"})
+    place = planar(5.0, 1.0, 0.2)
+    rows, ees, helds = [], [], []
+    for lateral in (-0.1, 0.0, 0.15):  # the pallet sits differently on the forks
+        on_forks = planar(-0.9, lateral, 0.03)
+        held_now = place @ planar(-1.5, 0.0, 0.0)  # the pallet on the place line
+        ee = held_now @ np.linalg.inv(on_forks)
+        target_held = place @ planar(-1.45, 0.0, 0.0)
+        ee_target = target_held @ np.linalg.inv(on_forks)
+        rows.append([*planar_poses(np.linalg.inv(ee) @ ee_target)[0], 0.0])
+        ees.append(ee)
+        helds.append(held_now)
+    actions, ee, held = np.array(rows), np.stack(ees), np.stack(helds)
+    targets = policy_targets(lay, actions, ee, np.repeat(place[None], 3, 0), held=held)
+    np.testing.assert_allclose(targets[:, :4], [[0.05, 0.0, 1.0, 0.0]] * 3, atol=1e-9)
+    for k in range(3):
+        np.testing.assert_allclose(decode_policy_action(lay, targets[k], ee[k], place,
+                                                        held=held[k]), actions[k], atol=1e-9)

@@ -19,6 +19,11 @@ pallet's centre line, heading along it. This module converts both ways:
   frame with the *current* poses of the end effector and the anchor, so an action chunk
   keeps pointing at the same place in the anchor's frame while the robot moves.
 
+Held entity. When the skill starts with an entity on the end effector (an unload: the
+pallet on the forks), the target is that entity's pose in the anchor frame (where the
+pallet should go: onto the place line, whatever its offset on the forks) and the end
+effector's target follows from their current relative pose, at training and at run time.
+
 Height (``AnchoredActions.height_dim``, e.g. the forklift's ``dz``). A height *change* per
 period integrates the network's error (a bias of 3 mm per period lowers a carried pallet
 10 cm in 30 periods); anchored, the entry is the target height above the *height anchor*,
@@ -57,12 +62,14 @@ class AnchoredActions(BaseModel):
 
     ``pose_dims`` are the control-reference entries that form the planar target
     ``(x, y, yaw)`` in the end-effector frame (m, m, rad). An entity counts as carried at
-    a demonstration's start when, over the first ``carried_travel`` metres the end effector
-    moves, its pose relative to the end effector changes by less than ``carried_tolerance``
-    (m). ``anchors`` overrides the choice per operator name (the entity, e.g. ``"?x2"``);
-    the operators named in ``skip`` keep their actions in the end-effector frame.
+    a demonstration's start when it moves along over the first ``carried_travel`` metres
+    the end effector moves (:func:`carried_at_start`); one that moves less than
+    ``carried_tolerance`` (m) in a whole demonstration stays put. ``anchors`` overrides
+    the choice per operator name (the entity, e.g. ``"?x2"``); the operators named in
+    ``skip`` keep their actions in the end-effector frame.
     ``height_dim`` (an action entry that changes the end effector's height, m) is encoded
     as the target height above the height anchor (module docstring); ``None`` leaves it.
+    ``steer_held``: the target is the held entity's when the skill starts holding one.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -73,6 +80,7 @@ class AnchoredActions(BaseModel):
     anchors: dict[str, str] = {}
     skip: tuple[str, ...] = ()
     height_dim: int | None = None
+    steer_held: bool = True
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -117,19 +125,36 @@ def policy_action_size(layout) -> int:
     return layout.reduced_action_size + (1 if layout.action_anchor else 0)
 
 
+def _controlled(layout, ee_planar: np.ndarray, held: np.ndarray | None, count: int
+                ) -> np.ndarray:
+    """Planar poses of the controlled frame: the held entity's (module docstring), else
+    the end effector's."""
+    if layout.held_entity is None:
+        return ee_planar
+    if held is None:
+        raise OracleError(f"operator {layout.operator!r}: the layout steers the held entity "
+                          f"{layout.held_entity!r}; pass that entity's pose")
+    poses = planar_poses(held)
+    return np.repeat(poses, count, axis=0) if len(poses) == 1 else poses
+
+
 def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
-                   height_anchor: np.ndarray | None = None) -> np.ndarray:
+                   height_anchor: np.ndarray | None = None, held: np.ndarray | None = None
+                   ) -> np.ndarray:
     """The policy's training targets ``(T, policy_action_size)`` from control references
-    ``(T, action_size)`` with the end-effector and anchor world poses ``(T, 4, 4)`` at
-    each step (module docstring)."""
+    ``(T, action_size)`` with the end-effector, anchor, height anchor and held entity's
+    world poses ``(T, 4, 4)`` at each step (module docstring)."""
     acts = np.asarray(actions, dtype=float)
     pose_dims = list(layout.anchor_pose_dims)
     ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
     if not (len(acts) == len(ee_planar) == len(anchor_planar)):
         raise OracleError(f"operator {layout.operator!r}: {len(acts)} actions but "
                           f"{len(ee_planar)} end-effector and {len(anchor_planar)} anchor poses")
-    target = _relative(anchor_planar, _compose(ee_planar, acts[:, pose_dims]))
-    advance = target[:, 0] - _relative(anchor_planar, ee_planar)[:, 0]
+    controlled = _controlled(layout, ee_planar, held, len(acts))
+    ee_target = _compose(ee_planar, acts[:, pose_dims])
+    controlled_target = _compose(ee_target, _relative(ee_planar, controlled))
+    target = _relative(anchor_planar, controlled_target)
+    advance = target[:, 0] - _relative(anchor_planar, controlled)[:, 0]
     plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
     plain = acts[:, plain_dims].copy()
     if layout.anchor_height_dim is not None:
@@ -150,7 +175,8 @@ def _heights(layout, height_anchor: np.ndarray | None, count: int) -> np.ndarray
 
 
 def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
-                         height_anchor: np.ndarray | None = None) -> np.ndarray:
+                         height_anchor: np.ndarray | None = None,
+                         held: np.ndarray | None = None) -> np.ndarray:
     """The full control reference ``(action_size,)`` for one policy output (inverse of
     :func:`policy_targets` at the current end-effector and anchor poses ``(4, 4)``); the
     dims the oracle pruned are zero."""
@@ -161,9 +187,11 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
                           f"{ANCHORED_POSE_NAMES} + the other active dims")
     heading = math.atan2(vec[3], vec[2])
     ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
-    along = _relative(anchor_planar, ee_planar)[0, 0]
-    target = np.array([[along + vec[0], vec[1], heading]])
-    ee_frame = _relative(ee_planar, _compose(anchor_planar, target))[0]
+    controlled = _controlled(layout, ee_planar, held, 1)
+    along = _relative(anchor_planar, controlled)[0, 0]
+    target = _compose(anchor_planar, np.array([[along + vec[0], vec[1], heading]]))
+    ee_target = _compose(target, _relative(controlled, ee_planar))
+    ee_frame = _relative(ee_planar, ee_target)[0]
     full = np.zeros(layout.action_size)
     pose_dims = list(layout.anchor_pose_dims)
     full[pose_dims] = ee_frame
@@ -187,20 +215,19 @@ def with_plain_values(layout, vector: np.ndarray, values: Mapping[int, float]) -
     return vec
 
 
-def carried_at_start(ee: np.ndarray, entity: np.ndarray, travel: float, tolerance: float
-                     ) -> bool:
+def carried_at_start(ee: np.ndarray, entity: np.ndarray, travel: float) -> bool:
     """Whether ``entity`` (world poses ``(T, 4, 4)``) rides with the end effector ``ee``
-    over its first ``travel`` metres of motion (module docstring); ``False`` when the end
-    effector never moves that far."""
-    positions = np.asarray(ee, dtype=float)[:, :3, 3]
-    moved = np.linalg.norm(positions[:, :2] - positions[0, :2], axis=1)
+    over its first ``travel`` metres of motion: it moves at least half as far in the plane
+    (its pose relative to the end effector may change a little, e.g. by a side shift);
+    ``False`` when the end effector never moves that far."""
+    positions = np.asarray(ee, dtype=float)[:, :2, 3]
+    moved = np.linalg.norm(positions - positions[0], axis=1)
     reach = np.nonzero(moved >= travel)[0]
     if len(reach) == 0:
         return False
-    end = int(reach[0]) + 1
-    rel = _relative(planar_poses(ee[:end]), planar_poses(entity[:end]))
-    change = np.linalg.norm(rel[:, :2] - rel[0, :2], axis=1).max()
-    return bool(change < tolerance)
+    end = int(reach[0])
+    shifted = np.asarray(entity, dtype=float)[:, :2, 3]
+    return bool(np.linalg.norm(shifted[end] - shifted[0]) >= 0.5 * moved[end])
 
 
 def choose_anchor(operator: str, entities: Sequence[str],
@@ -219,8 +246,8 @@ def choose_anchor(operator: str, entities: Sequence[str],
                               f"of the operator's entities {tuple(entities)}")
         return anchor
     free = [e for e in entities
-            if not any(carried_at_start(ee, stacks[e], config.carried_travel,
-                                        config.carried_tolerance) for ee, stacks in demos)]
+            if not any(carried_at_start(ee, stacks[e], config.carried_travel)
+                       for ee, stacks in demos)]
     if not free:
         raise OracleError(f"operator {operator!r}: every entity {tuple(entities)} moves with "
                           "the end effector in its demonstrations, so none can anchor the "
