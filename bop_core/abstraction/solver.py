@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import clingo
@@ -286,6 +286,7 @@ class ASPAbstractionSolver:
         self._balls: dict[str, tuple[int, set[int]]] = {}
         pending = sorted(verify_graphs, key=lambda g: (len(g.nodes), len(g.edges)))
         tried: list[str] = []
+        self._cover_labels(learning, pending, labels, tried, say)
         started = time.perf_counter()
         modes = [True, False] if assume_complete is None else [assume_complete]
         unreachable = sorted({n for g in learning for n in g.nodes
@@ -354,6 +355,26 @@ class ASPAbstractionSolver:
         return Abstraction(domain=model.domain, objects=all_objects, node_states=states,
                            stats=stats, report_lines=list(tried))
 
+    @staticmethod
+    def _cover_labels(learning: list, pending: list, labels: Sequence[str],
+                      tried: list[str], say: Progress) -> None:
+        """Move verification graphs into the learning set, smallest first, until every
+        label has an edge in it: a label without edges cannot be learned (any schema that
+        is never applicable fits), and the first larger graph would refute it."""
+        def missing() -> set[str]:
+            seen = {e.label for g in learning for e in g.edges}
+            return set(labels) - seen
+        while missing():
+            gaps = missing()
+            donor = next((g for g in pending if any(e.label in gaps for e in g.edges)), None)
+            if donor is None:
+                return
+            pending.remove(donor)
+            learning.append(donor)
+            tried.append(f"labels {sorted(gaps)} have no edges in the learning graphs; "
+                         f"learning from {donor.name} too")
+            say(tried[-1])
+
     def _learn_from_refutation(self, refuted: TransitionGraph, learning: list,
                                pending: list, tried: list[str], say: Progress) -> None:
         """Add a growing ball around node 0 of ``refuted`` to the learning set.
@@ -381,15 +402,19 @@ class ASPAbstractionSolver:
 
     # ------------------------------------------------------------------ outer loop
     def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds,
-                 skipped: list[str], edges: int | None = None, bound: int = 0
-                 ) -> Iterator[SearchConfig]:
-        """Growing tiers of upper bounds; inside a tier the solver minimises the model.
+                 skipped: list[str], edges: int | None = None, bound: int = 0,
+                 hinted: bool = False) -> list[tuple[SearchConfig, float]]:
+        """Every tier of upper bounds ``(n, p, k)`` that the graph does not rule out, with
+        its search cost estimate, cheapest first; inside a tier the solver minimises.
 
-        A tier allows ``n`` objects, ``n + 1`` predicates and actions of arity ``k``: first
-        ``k = 2`` with up to 6 objects, then ``k = 3`` with up to 6, then both beyond,
-        capped by ``bounds``. Tiers the graph alone rules out (too few ground atoms to
-        tell its nodes apart, or fewer groundings than a label's out-degree) are skipped
-        without a solver call.
+        The cost is :func:`grounding_estimate` plus the distinct-valuation rules (node
+        pairs x ground atoms), times ``p * k**3`` (predicate slots and
+        parameter tuples multiply the schema choices; arity-3 tiers are slow to refute).
+        Without hints, objects, predicates and arity vary independently
+        (``1..max``); with hints (objects pinned) a tier has ``n + 1`` predicate slots.
+        Tiers the graph alone rules out (too few ground atoms to tell its nodes apart,
+        fewer groundings than a label's out-degree, or an estimated ground program above
+        ``max_ground_size``) are listed in ``skipped`` without a solver call.
         """
         max_n = bounds.num_objects or self.max_objects
         max_p = bounds.max_predicates or self.max_predicates
@@ -398,34 +423,46 @@ class ASPAbstractionSolver:
         arity = bounds.max_predicate_arity
         degree = _max_out_degree(graph)
         bits = math.log2(max(len(graph.nodes), 1))
-        order = [(n, k) for n in range(2, 7) for k in (2,)] + \
-                [(n, k) for n in range(3, 7) for k in (3,)] + \
-                [(n, k) for n in range(7, max_n + 1) for k in (2, 3)]
-        seen = set()
-        for n, k in order:
-            n = min(n, max_n) if bounds.num_objects is None else bounds.num_objects
-            config = SearchConfig(n, min(max_p, n + 1), min(k, max_k))
-            if config in seen:
-                continue
-            seen.add(config)
-            if config.predicates * n ** arity < bits:
-                skipped.append(f"{config}: ruled out without solving: at most "
-                               f"{config.predicates * n ** arity} ground atoms cannot tell "
-                               f"{len(graph.nodes)} nodes apart")
-                continue
-            size = grounding_estimate(edges or len(graph.edges), config, arity,
-                                      bound_parameters=bound, nodes=len(graph.nodes))
-            if size > self.max_ground_size:
-                skipped.append(f"{config}: ruled out without solving: about {size:.1e} ground "
-                               f"transition constraints exceed max_ground_size "
-                               f"({self.max_ground_size:.0e})")
-                continue
-            too_wide = {lab: d for lab, d in degree.items() if max(n, 1) ** config.action_arity < d}
-            if too_wide:
-                skipped.append(f"{config}: ruled out without solving: labels {too_wide} have "
-                               f"more successors from one node than groundings")
-                continue
-            yield config
+        ns = [bounds.num_objects] if bounds.num_objects is not None else range(1, max_n + 1)
+        out: list[tuple[SearchConfig, float]] = []
+        for n in ns:
+            ps = [min(max_p, n + 1)] if hinted else range(1, max_p + 1)
+            for p in ps:
+                # an action with more parameters than there are objects repeats an object
+                # in every grounding: such tiers are left out
+                for k in range(min(1, max_k), min(max_k, max(n, 1)) + 1):
+                    config = SearchConfig(n, p, k)
+                    if p * max(n, 1) ** arity < bits:
+                        skipped.append(f"{config}: ruled out without solving: too few ground "
+                                       f"atoms to tell {len(graph.nodes)} nodes apart")
+                        continue
+                    if any(max(n, 1) ** k < d for d in degree.values()):
+                        skipped.append(f"{config}: ruled out without solving: fewer groundings "
+                                       "than a label's out-degree")
+                        continue
+                    size = grounding_estimate(edges or len(graph.edges), config, arity,
+                                              bound_parameters=bound, nodes=len(graph.nodes))
+                    if size > self.max_ground_size:
+                        skipped.append(f"{config}: ruled out without solving: about {size:.1e} "
+                                       "ground constraints exceed max_ground_size")
+                        continue
+                    # plus the distinct-valuation rules: node pairs x ground atoms
+                    pairs = len(graph.nodes) * (len(graph.nodes) - 1) / 2
+                    size += pairs * p * max(n, 1) ** arity
+                    out.append((config, size * p * max(k, 1) ** 3))
+        out.sort(key=lambda item: (item[1], item[0].objects, item[0].predicates))
+        return out
+
+    @staticmethod
+    def _frontier(configs: list[tuple[SearchConfig, float]], budget: float,
+                  refuted: set[SearchConfig]) -> list[SearchConfig]:
+        """The maximal tiers (componentwise) among those of cost <= ``budget``, refuted
+        ones left out: a tier's models include those of every smaller tier."""
+        inside = [c for c, cost in configs if cost <= budget]
+        def dominated(c: SearchConfig) -> bool:
+            return any(d != c and d.objects >= c.objects and d.predicates >= c.predicates
+                       and d.action_arity >= c.action_arity for d in inside)
+        return [c for c in inside if not dominated(c) and c not in refuted]
 
     def _search(self, learning: list[TransitionGraph], labels: list[str],
                 bounds: AbstractionBounds, complete: bool, deadline: float | None,
@@ -443,21 +480,34 @@ class ASPAbstractionSolver:
         bound = 0
         if first_hints is not None and first_hints.edges:
             bound = min(len(v) for v in first_hints.edges.values())
-        configs = list(self._configs(learning[0], bounds, skipped,
-                                     edges=sum(len(g.edges) for g in learning), bound=bound))
+        configs = self._configs(learning[0], bounds, skipped,
+                                edges=sum(len(g.edges) for g in learning), bound=bound,
+                                hinted=first_hints is not None)
         tried.extend(f"{mode}: {reason}" for reason in skipped)
+        if not configs:
+            return None, {}
         refuted: set[SearchConfig] = set()
         # grounded tiers that ran out of time, kept for the next pass to resume (learnt
         # nogoods and all) while their estimated size fits twice max_ground_size
         grounded: dict[SearchConfig, tuple[GroundedProgram, float]] = {}
-        call_time = self.call_time_s
-        # iterative deepening: pass j tries the first j + 2 tiers with base * 2**j seconds
-        # each, so small models get more time before larger (costlier) tiers are grounded;
-        # refuted tiers are skipped
-        width = 2
-        while len(refuted) < len(configs):
-            for config in configs[:width]:
-                if config in refuted:
+        # iterative deepening over a cost budget: pass j tries the maximal tiers of cost
+        # <= budget_j (budget doubling from the cheapest tier's) plus the timed-out tiers
+        # still grounded, each for call_time_s * 2**(j-2) seconds, cheapest first
+        budget, top = configs[0][1], configs[-1][1]
+        cost_of = dict(configs)
+        passes = 0
+        while True:
+            frontier = self._frontier(configs, budget, refuted)
+            todo = sorted(set(frontier) | {c for c in grounded if c not in refuted
+                                           and not self._implied(c, refuted)},
+                          key=lambda c: (cost_of[c], c.objects, c.predicates))
+            if not todo and budget >= top:
+                break
+            call_time = self.call_time_s * 2.0 ** (passes - 2)
+            passes += 1
+            budget *= 2
+            for config in todo:
+                if config in refuted or self._implied(config, refuted):
                     continue
                 remaining = None if deadline is None else deadline - time.perf_counter()
                 if remaining is not None and remaining <= 0.5:
@@ -506,6 +556,8 @@ class ASPAbstractionSolver:
                 del program
                 if out.status == "unsat":
                     refuted.add(config)
+                    for other in [c for c in grounded if self._implied(c, refuted)]:
+                        del grounded[other]
                 elif out.status == "sat":
                     self._name_objects(out.model, learning)
                     stats = {"complete": complete, "config": config.__dict__,
@@ -515,9 +567,13 @@ class ASPAbstractionSolver:
                              "unobserved_transitions": out.model.unobserved,
                              "ground_s": round(out.ground_s, 3)}
                     return out.model, stats
-            call_time *= 2
-            width += 1
         return None, {}
+
+    @staticmethod
+    def _implied(config: SearchConfig, refuted: set[SearchConfig]) -> bool:
+        """Whether a refuted tier includes ``config`` (so ``config`` is refuted too)."""
+        return any(r.objects >= config.objects and r.predicates >= config.predicates
+                   and r.action_arity >= config.action_arity for r in refuted)
 
     # ------------------------------------------------------------------ entity hints
     def _graph_hints(self, name: str) -> EntityHints | None:

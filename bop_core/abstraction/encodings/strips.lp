@@ -16,7 +16,7 @@
 %   fixed_* facts pin a model for verification (fixed_model.).
 
 #const del_in_pre = 1.
-#defined drop/4. #defined fixobj/2. #defined complete/2.
+#defined drop/4. #defined soft/0. #defined fixobj/2. #defined complete/2.
 
 % ---------------------------------------------------------------- objects
 { obj(I,O) } :- cand(I,O).
@@ -39,7 +39,8 @@ par(L,X) :- aarity(L,K), X = 1..K.
 % schema atoms: predicate P over parameters (X,Y); 0 = no argument
 satom(L,P,0,0) :- label(L), parity(P,0).
 satom(L,P,X,0) :- par(L,X), parity(P,1).
-satom(L,P,X,Y) :- par(L,X), par(L,Y), parity(P,2).
+% binary atoms over two distinct parameters: p(X,X) would be a unary predicate in disguise
+satom(L,P,X,Y) :- par(L,X), par(L,Y), X != Y, parity(P,2).
 
 { pre(L,P,X,Y) ; add(L,P,X,Y) ; del(L,P,X,Y) } :- satom(L,P,X,Y).
 :- add(L,P,X,Y), pre(L,P,X,Y).                      % adding a precondition is a no-op
@@ -139,9 +140,13 @@ app(I,N,L,T) :- node(I,N), tup(I,L,T), not notapp(I,N,L,T).
 addg(I,L,T,P,O1,O2) :- add(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 
-% every edge is realised by at least one applicable grounding
+% every edge is realised by exactly one applicable grounding (the tree edges by theirs):
+% distinct groundings applicable in one node give distinct successors, so in a complete
+% node the applicable groundings of L are exactly as many as its L-edges (outdeg/4)
 { emap(I,N,M,L,(A,B,C)) : tup(I,L,(A,B,C)), hfit(I,N,M,L,1,A), hfit(I,N,M,L,2,B),
-                            hfit(I,N,M,L,3,C) } :- edge(I,N,M,L).
+                            hfit(I,N,M,L,3,C) } 1 :- edge(I,N,M,L), not tree(I,N,M,L).
+outdeg(I,N,L,D) :- node(I,N), label(L), D = #count { M : edge(I,N,M,L) }.
+:- complete(I,N), outdeg(I,N,L,D), not D { app(I,N,L,T) : tup(I,L,T) } D, not soft.
 mapped(I,N,M,L) :- emap(I,N,M,L,_).
 :- edge(I,N,M,L), not drop(I,N,M,L), not mapped(I,N,M,L).
 :- emap(I,N,M,L,T), not app(I,N,L,T).
