@@ -231,6 +231,9 @@ class OperatorVariability(BaseModel):
     start_box: tuple[float, float, float, float] = (1.0, -1.5, 3.0, 1.5)
     start_heading: float = Field(default=math.radians(15.0), ge=0)
     arrival_tolerance: tuple[float, float] = (0.25, math.radians(7.0))
+    #: The operator lines up with the line drive instead of re-planning the approach when
+    #: already this close (lateral m, heading rad, along m; ClassicalParams).
+    skip_approach_within: tuple[float, float, float] = (0.25, math.radians(8.0), 0.6)
 
 
 def operator_params(rng: np.random.Generator, variability: OperatorVariability
@@ -242,7 +245,8 @@ def operator_params(rng: np.random.Generator, variability: OperatorVariability
                            retreat=rng.uniform(*v.retreat),
                            approach_speed=rng.uniform(*v.approach_speed),
                            retreat_speed=rng.uniform(*v.approach_speed),
-                           insert_speed=rng.uniform(*v.insert_speed))
+                           insert_speed=rng.uniform(*v.insert_speed),
+                           skip_approach_within=v.skip_approach_within)
 
 
 def _jittered(pose: PlanarPose, rng: np.random.Generator,

@@ -74,8 +74,10 @@ class ClassicalParams(BaseModel):
     max_periods: int = Field(default=1200, ge=1)
     #: The first approach is skipped when the fork tip already stands within (lateral m,
     #: heading rad, along m from the standoff) of the approach pose: the line drive lines
-    #: it up from there, as an operator would, instead of a Hybrid A* manoeuvre.
-    skip_approach_within: tuple[float, float, float] = (0.25, math.radians(8.0), 0.6)
+    #: it up from there, as an operator does (the operator model's setting), instead of a
+    #: Hybrid A* manoeuvre. Off by default: the baseline re-plans every approach (with the
+    #: skip its cycle fell from 100 % to 85 % strong on 20 reset poses).
+    skip_approach_within: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 class ClassicalRun(BaseModel):
