@@ -1,7 +1,7 @@
 """The abstraction search's tier schedule on the learner-strips graphs (../shared/graphs).
 
 Tiers of bounds (objects, predicates, action arity) vary independently and are ordered by
-an estimated cost; each pass runs only the maximal tiers within a doubling budget. A
+an estimated cost; each pass runs only the maximal tiers within a growing budget. A
 learning set must give every label an edge (blocks with 2 blocks has no MOVE edge).
 """
 
@@ -64,3 +64,52 @@ def test_grid_model_with_two_predicates_is_found_and_verified():
     states = {n: out.model.node_states[1].get(n, frozenset()) for n in graph.nodes}
     verdict = verify_abstraction(graph, out.model.domain, out.model.objects[1], states)
     assert verdict.ok, verdict.reason
+
+
+def _first_use(domain, predicate: str) -> int:
+    """The encoding's first-use key 16*L + 4*X + Y (labels and parameters 1-based)."""
+    keys = []
+    for lab, action in enumerate(domain.actions, start=1):
+        index = {p: k for k, p in enumerate(action.parameters, start=1)}
+        for atom in (*action.preconditions, *action.add_effects):
+            if atom.predicate == predicate:
+                xs = [index[v] for v in atom.args] + [0, 0]
+                keys.append(16 * lab + 4 * xs[0] + xs[1])
+    return min(keys)
+
+
+def test_same_arity_predicates_are_numbered_in_order_of_first_use():
+    # predicate symmetry breaking: slots of one arity appear in order of first use
+    graph = read_graph(GRAPHS / "blocks4ops_3.lp")
+    labels = sorted(graph.labels)
+    ids = {lab: k for k, lab in enumerate(labels, start=1)}
+    programs = bound_facts(labels, 5, 2, 2) + graph_facts(GraphFacts(graph, 1, None, (3, 3)),
+                                                          ids)
+    out = GroundedProgram(programs, [encoding_path("strips.lp")], threads=2).solve(
+        labels, 30.0, 0.5, "blocks")
+    assert out.status == "sat"
+    preds = out.model.domain.predicates
+    assert len({p.arity for p in preds}) < len(preds)  # some arity is shared
+    for a, b in zip(preds[:-1], preds[1:], strict=True):
+        assert a.arity <= b.arity
+        if a.arity == b.arity:
+            assert _first_use(out.model.domain, a.name) <= _first_use(out.model.domain, b.name)
+    states = {n: out.model.node_states[1].get(n, frozenset()) for n in graph.nodes}
+    verdict = verify_abstraction(graph, out.model.domain, out.model.objects[1], states)
+    assert verdict.ok, verdict.reason
+
+
+def test_refutations_double_the_ball_then_the_whole_graph_leads():
+    small, large = (read_graph(GRAPHS / f"blocks4ops_{n}.lp") for n in (2, 3))
+    solver = ASPAbstractionSolver()
+    solver._balls = {}
+    learning, pending, tried = [small], [large], []
+    radii = []
+    while large in pending:
+        solver._learn_from_refutation(large, learning, pending, tried, lambda _m: None)
+        radii += [r for r, _ in solver._balls.values()]
+    assert all(b == 2 * a for a, b in zip(radii[:-1], radii[1:], strict=True))
+    assert radii[0] == 1 and len(radii) <= 3  # 22 nodes: radius 1, 2 (4 covers it)
+    # the whole refuting graph leads; the smaller one is verified first
+    assert learning == [large] and pending == [small]
+    assert "verifying on ['blocks4ops_2']" in tried[-1]

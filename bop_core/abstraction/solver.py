@@ -232,7 +232,8 @@ class ASPAbstractionSolver:
     ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads;
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
     atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
-    about 3 GiB here).
+    about 3 GiB here); ``budget_growth``: factor by which the cost budget of the tier
+    schedule grows per pass (larger: fewer, wider passes).
     """
 
     name = "asp"
@@ -240,7 +241,7 @@ class ASPAbstractionSolver:
     def __init__(self, call_time_s: float = 5.0, optimize_time_s: float = 4.0,
                  threads: int = 2, max_objects: int = 14, max_predicates: int = 7,
                  max_action_arity: int = 3, domain_name: str = "learned",
-                 max_ground_size: float = 6e5):
+                 max_ground_size: float = 6e5, budget_growth: float = 4.0):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -249,6 +250,7 @@ class ASPAbstractionSolver:
         self.max_action_arity = max_action_arity
         self.domain_name = domain_name
         self.max_ground_size = max_ground_size
+        self.budget_growth = budget_growth
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -381,18 +383,28 @@ class ASPAbstractionSolver:
 
         Synthesis cost grows with the nodes of every learning graph, so the refuting graph
         first contributes only its neighbourhood of node 0 (interior nodes stay complete);
-        each further refutation widens the ball, until the whole graph is learned from.
+        each further refutation doubles the ball's radius, until the whole graph is learned
+        from; then that graph leads the learning set and smaller whole graphs move back to
+        verification.
         """
         previous = next((g for g in learning if g.name.startswith(refuted.name + "[r=")), None)
-        radius = self._balls[previous.name][0] + 1 if previous is not None else 1
+        # the radius doubles: each refutation costs a verification, so few, wide steps
+        radius = 2 * self._balls[previous.name][0] if previous is not None else 1
         ball, interior = ball_subgraph(refuted, radius)
         if previous is not None:
             learning.remove(previous)
             del self._balls[previous.name]
         if len(ball.nodes) >= len(refuted.nodes):
-            learning.append(refuted)
+            # the whole graph leads the learning set (the tiers' object count is its own);
+            # smaller whole graphs go back to be verified first: a joint solve is much
+            # slower than one on the larger graph, and verifying a small graph is cheap
             pending.remove(refuted)
-            tried.append(f"model refuted by {refuted.name}; re-learning with all of it")
+            smaller = [g for g in learning if g.name not in self._balls
+                       and (len(g.nodes), len(g.edges)) < (len(refuted.nodes), len(refuted.edges))]
+            learning[:] = [refuted] + [g for g in learning if g not in smaller]
+            pending[:0] = smaller
+            tried.append(f"model refuted by {refuted.name}; re-learning with all of it"
+                         + (f", verifying on {[g.name for g in smaller]}" if smaller else ""))
         else:
             self._balls[ball.name] = (radius, interior)
             learning.append(ball)
@@ -491,7 +503,8 @@ class ASPAbstractionSolver:
         # nogoods and all) while their estimated size fits twice max_ground_size
         grounded: dict[SearchConfig, tuple[GroundedProgram, float]] = {}
         # iterative deepening over a cost budget: pass j tries the maximal tiers of cost
-        # <= budget_j (budget doubling from the cheapest tier's) plus the timed-out tiers
+        # <= budget_j (budget growing by budget_growth per pass from the cheapest tier's,
+        # so few wide passes instead of many narrow ones) plus the timed-out tiers
         # still grounded, each for call_time_s * 2**(j-2) seconds, cheapest first
         budget, top = configs[0][1], configs[-1][1]
         cost_of = dict(configs)
@@ -505,7 +518,7 @@ class ASPAbstractionSolver:
                 break
             call_time = self.call_time_s * 2.0 ** (passes - 2)
             passes += 1
-            budget *= 2
+            budget *= self.budget_growth
             for config in todo:
                 if config in refuted or self._implied(config, refuted):
                     continue

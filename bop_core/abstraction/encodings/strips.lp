@@ -30,6 +30,15 @@ obj(I,O) :- cand(I,O), fixobj(I,N), O <= N.        % exact object count when giv
 :- pred(P), pslot(P-1), not pred(P-1).             % used slots are a prefix
 1 { parity(P,A) : A = 0..Amax } 1 :- pred(P), max_pred_arity(Amax).
 :- parity(P,A), parity(P-1,B), A < B.              % arity non-decreasing over slots
+% Predicate symmetry: slots of one arity are interchangeable, so among them only models
+% whose predicates are numbered in order of first use are kept. First use: the smallest
+% schema position 16*L + 4*X + Y of a precondition or add effect mentioning the predicate
+% (every used predicate has one: inschema/1 below). Sorting a model's same-arity
+% predicates by it gives such a model, so no model is lost.
+puse(P,16*L+4*X+Y) :- pre(L,P,X,Y).
+puse(P,16*L+4*X+Y) :- add(L,P,X,Y).
+pfirst(P,F) :- pred(P), F = #min { U : puse(P,U) }, F < #sup.
+:- parity(P,A), parity(P-1,A), pfirst(P,F), pfirst(P-1,G), G > F.
 
 % ---------------------------------------------------------------- actions
 1 { aarity(L,K) : K = 0..Kmax } 1 :- label(L), max_action_arity(Kmax).
