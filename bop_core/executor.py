@@ -289,8 +289,8 @@ class _OperatorFailure(Exception):
 
 
 class _Frames(NamedTuple):
-    """World poses ``(4, 4)`` of the end effector, the layout's action anchor and height
-    anchor (``None`` without one) at the observation's time."""
+    """World poses ``(4, 4)`` of the end effector and of the layout's action anchor, height
+    anchor and held entity (``None`` where the layout has none) at the observation's time."""
 
     ee: np.ndarray
     anchor: np.ndarray | None
