@@ -5,37 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from bop_forklift_adapt.augment import augment_demonstrations, standing_pallets
-from bop_forklift_adapt.demonstrations import (
-    EpisodePlan,
-    OperatorVariability,
-    record_episode,
-    start_pose_at,
-    yard_scene,
-)
 from bop_forklift_adapt.platform import ForkliftPlatform
-from bop_forklift_adapt.sim.simulator import ForkliftSimulator
-from bop_forklift_adapt.skill_io import scene_places
-from bop_forklift_adapt.world import default_scene
+from platforms.forklift_replay import record_plan_episode
 
 from bop_core.data.demonstration import validate_demonstration
 from bop_core.errors import BopError, PlatformError
 
-#: pallet_a at its site, pallet_b in zone_2; pallet_a goes to zone_1, the forklift starts
-#: in front of the empty site of pallet_b
-PLAN = EpisodePlan(arrangement={"pallet_a": "site_pallet_a", "pallet_b": "zone_2"},
-                   pallet="pallet_a", target="zone_1", start="site_pallet_b")
-
 
 @pytest.fixture(scope="module")
 def episode():
-    rng = np.random.default_rng(6)
-    v = OperatorVariability()
-    scene = yard_scene(default_scene(), PLAN.arrangement, rng, v)
-    sim = ForkliftSimulator(scene)
-    sim.reset(seed=1, start=start_pose_at(scene_places(scene)[PLAN.start], rng, v,
-                                          sim.config.forks))
-    demos = record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
-    return {d.id: d for d in demos}
+    """pallet_a at its site, pallet_b in zone_2; pallet_a goes to zone_1, the forklift
+    starts in front of the empty site of pallet_b (``forklift_replay.PLAN``)."""
+    return {d.id: d for d in record_plan_episode()}
 
 
 @pytest.fixture(scope="module")

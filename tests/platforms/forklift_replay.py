@@ -1,9 +1,10 @@
 """Forklift test helpers: a replayed load skill and the hand-written task it runs in.
 
 ``DOMAIN`` is the load operator in the platform's own predicates (what
-``evaluate_state`` reports); :func:`record_load_demo` records one operator episode of
-``PLAN`` and returns its ``load_pallet`` demonstration; :class:`ReplaySkill` is a
-SkillPolicy that replays recorded (reduced) actions and terminates after the last.
+``evaluate_state`` reports); :func:`record_plan_episode` records one seeded operator
+episode of ``PLAN`` and :func:`record_load_demo` returns its ``load_pallet``
+demonstration; :class:`ReplaySkill` is a SkillPolicy that replays recorded (reduced)
+actions and terminates after the last.
 """
 
 from __future__ import annotations
@@ -54,13 +55,17 @@ class ReplaySkill:
         return float(self.step >= len(self.actions))
 
 
-def record_load_demo() -> Demonstration:
-    """The ``load_pallet`` demonstration of one seeded operator episode of ``PLAN``."""
+def record_plan_episode() -> list[Demonstration]:
+    """The demonstrations of one seeded operator episode of ``PLAN``."""
     rng = np.random.default_rng(6)
     v = OperatorVariability()
     scene = yard_scene(default_scene(), PLAN.arrangement, rng, v)
     sim = ForkliftSimulator(scene)
     sim.reset(seed=1, start=start_pose_at(scene_places(scene)[PLAN.start], rng, v,
                                           sim.config.forks))
-    demos = record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
-    return next(d for d in demos if d.ground_truth["skill"] == "load_pallet")
+    return record_episode(sim, rng, 0, PLAN.pallet, PLAN.target, v)
+
+
+def record_load_demo() -> Demonstration:
+    """The ``load_pallet`` demonstration of :func:`record_plan_episode`."""
+    return next(d for d in record_plan_episode() if d.ground_truth["skill"] == "load_pallet")
