@@ -17,6 +17,12 @@ executor compares the observed symbolic state with the expected one before every
 and at the end, and replans from the observed state on a mismatch (at most
 ``ExecutorConfig.max_replans`` times).
 
+Reference levels: a platform may offer more than one control prior, e.g. a per-period
+tracker and a navigation module that takes a goal. A skill whose layout names a
+``reference_level`` (recorded in its demonstrations' metadata) has its actions sent with
+``platform.apply(action, level=...)``; the platform lists what it accepts in
+``reference_levels`` and ``action_limits(level)`` bounds each level.
+
 Safety: actions are clamped to ``platform.action_limits()`` when the platform has it;
 every operator has a step and an optional wall-clock limit; every phase of an automaton
 has its own step limit; whatever happens (success, failure, an exception, Ctrl-C) the run
@@ -344,6 +350,8 @@ class Executor:
         self.planner = planner
         self.limits = self._action_limits()
         self._check_skills()
+        self.level_limits = {level: self._action_limits(level) for level in
+                             {s.layout.reference_level for s in self.skills.values()} - {None}}
 
     @classmethod
     def from_library(cls, platform: Any, library: Any, **kwargs: Any) -> Executor:
@@ -355,12 +363,16 @@ class Executor:
         return cls(platform, library.domain, skills, library.manifest.entity_labels, **kwargs)
 
     # -- checks before anything moves ---------------------------------------------------
-    def _action_limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def _action_limits(self, level: str | None = None
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
         getter = getattr(self.platform, "action_limits", None)
         if getter is None:
             return None
-        low, high = (np.asarray(v, dtype=float) for v in (getter() if callable(getter)
-                                                          else getter))
+        if not callable(getter):
+            bounds = getter
+        else:
+            bounds = getter() if level is None else getter(level)
+        low, high = (np.asarray(v, dtype=float) for v in bounds)
         if low.shape != high.shape or low.ndim != 1 or not (low <= high).all():
             raise ExecutionError(f"platform {getattr(self.platform, 'name', '?')!r}: "
                                  f"action_limits() must be two (m,) arrays with low <= high")
@@ -386,6 +398,13 @@ class Executor:
                     f"operator {name!r}: the skill commands {skill.layout.action_size} action "
                     f"dims but platform {getattr(self.platform, 'name', '?')!r} takes "
                     f"{len(self.limits[0])}")
+            level = skill.layout.reference_level
+            offered = tuple(getattr(self.platform, "reference_levels", ()) or ())
+            if level is not None and level not in offered:
+                raise OracleError(
+                    f"operator {name!r}: the skill's actions are at reference level {level!r} "
+                    f"but platform {getattr(self.platform, 'name', '?')!r} offers "
+                    f"{list(offered) or 'only its default control reference'}")
             for method in ("reset", "select_action", "termination"):
                 if not callable(getattr(skill.policy, method, None)):
                     raise PolicyError(f"operator {name!r}: the policy has no {method}(); it "
@@ -599,12 +618,14 @@ class Executor:
                 held = poses[keys[layout.held_entity]].as_matrix()
         return obs, raw, _Frames(ee.as_matrix(), anchor, height, held)
 
-    def _clamp(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _clamp(self, action: np.ndarray, level: str | None = None
+               ) -> tuple[np.ndarray, bool]:
         if not np.isfinite(action).all():
             raise PolicyError(f"the policy returned a non-finite action {action.tolist()}")
-        if self.limits is None or not self.config.clamp_actions:
+        limits = self.limits if level is None else self.level_limits.get(level)
+        if limits is None or not self.config.clamp_actions:
             return action, False
-        low, high = self.limits
+        low, high = limits
         clamped = np.clip(action, low, high)
         return clamped, bool(np.any(clamped != action))
 
@@ -657,11 +678,14 @@ class Executor:
                 else:
                     full = decode_policy_action(layout, reduced, frames.ee, frames.anchor,
                                                 frames.height_anchor, frames.held)
-                sent, clamped = self._clamp(full)
+                sent, clamped = self._clamp(full, layout.reference_level)
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:
-                self.platform.apply(sent)
+                if layout.reference_level is None:
+                    self.platform.apply(sent)
+                else:
+                    self.platform.apply(sent, level=layout.reference_level)
             except BopError as exc:
                 raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
             steps += 1

@@ -58,6 +58,9 @@ LAYOUT_FORMAT_VERSION = 1
 #: Layout fields of anchored actions, left out of the fingerprint of an unanchored layout.
 ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "height_anchor",
                  "held_entity")
+#: Layout fields added later, left out of the fingerprint while they hold their default
+#: (so layouts saved before they existed keep their fingerprint).
+OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False}
 
 
 class OracleError(BopError):
@@ -123,6 +126,12 @@ class ObservationLayout(BaseModel):
     height_anchor: str | None = None
     #: The entity on the end effector whose target the planar action gives (or ``None``).
     held_entity: str | None = None
+    #: The anchored x entry is the target's absolute ``x_A`` (a goal), not an advance.
+    anchor_x_absolute: bool = False
+    #: The platform's reference level the actions are at (``Demonstration.metadata
+    #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
+    #: navigation module); ``None``: the platform's default control reference.
+    reference_level: str | None = None
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ObservationLayout:
@@ -168,6 +177,8 @@ class ObservationLayout(BaseModel):
                                              or self.held_entity == self.action_anchor):
             raise ValueError(f"held_entity {self.held_entity!r} needs an action anchor and "
                              "must be another of the entities")
+        if self.anchor_x_absolute and self.action_anchor is None:
+            raise ValueError("anchor_x_absolute needs an action anchor")
         if self.action_names and len(self.action_names) != self.action_size:
             raise ValueError(f"{len(self.action_names)} action_names for action_size "
                              f"{self.action_size}")
@@ -177,10 +188,14 @@ class ObservationLayout(BaseModel):
     @property
     def fingerprint(self) -> str:
         """SHA-256 (hex) of the canonical JSON of this layout (an unanchored layout hashes
-        without the anchor fields, as layouts saved before they existed)."""
+        without the anchor fields, and :data:`OPTIONAL_FIELDS` at their default are left
+        out, as layouts saved before they existed)."""
         data = self.model_dump(mode="json")
         if data.get("action_anchor") is None:
             for key in ANCHOR_FIELDS:
+                data.pop(key, None)
+        for key, default in OPTIONAL_FIELDS.items():
+            if data.get(key, default) == default:
                 data.pop(key, None)
         canonical = json.dumps(data, sort_keys=True,
                                separators=(",", ":"), allow_nan=False)

@@ -234,7 +234,11 @@ class Platform(Protocol):
     def apply(self, action: np.ndarray) -> None:
         """Execute one control reference (m,) through the control prior for one period.
         Raises :class:`~bop_core.errors.ControlError` on a malformed or untrackable
-        action and :class:`~bop_core.errors.PlatformError` after :meth:`stop`."""
+        action and :class:`~bop_core.errors.PlatformError` after :meth:`stop`.
+
+        A platform with more than one control prior also accepts ``apply(action,
+        level=name)`` for each name in its ``reference_levels`` attribute (e.g. a goal
+        for a navigation module, executed until reached), and ``action_limits(level)``."""
         ...
 
     def stop(self) -> None:

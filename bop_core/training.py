@@ -382,6 +382,21 @@ def policy_actions(demo: Demonstration, actions: np.ndarray, layout: Observation
     return policy_targets(layout, actions, ee, poses[anchor], height, held)
 
 
+def reference_level(operator: str, demos: Sequence[Demonstration]) -> str | None:
+    """The platform reference level of ``operator``'s demonstrations
+    (``metadata["reference_level"]``, ``None`` for the default control reference); raises
+    :class:`TrainingError` naming two demonstrations that disagree."""
+    levels = {d.id: d.metadata.get("reference_level") for d in demos}
+    distinct = sorted(set(levels.values()), key=str)
+    if len(distinct) > 1:
+        first = {level: demo for demo, level in reversed(list(levels.items()))}
+        raise TrainingError(
+            f"operator {operator!r}: its demonstrations are at different reference levels "
+            + ", ".join(f"{first[level]!r} at {level!r}" for level in distinct)
+            + "; record every demonstration of a skill at the same level")
+    return distinct[0] if distinct else None
+
+
 def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
                   bindings: Sequence[DemonstrationBinding], config: TrainingConfig
                   ) -> ObservationLayout:
@@ -405,7 +420,9 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
         stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
     anchor = choose_anchor(layout.operator, layout.entities, stacks, anchored)
     update: dict[str, Any] = {"action_anchor": anchor,
-                              "anchor_pose_dims": tuple(anchored.pose_dims)}
+                              "anchor_pose_dims": tuple(anchored.pose_dims),
+                              "anchor_x_absolute": layout.reference_level
+                              in anchored.goal_levels}
     if anchored.height_dim is not None and anchored.height_dim in layout.active_action_dims:
         update["anchor_height_dim"] = anchored.height_dim
         update["height_anchor"] = choose_height_anchor(
@@ -670,6 +687,9 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
                           offset_axes=offset_axes, relative_transform=config.relative_transform,
                           relative_axes=relative_axes, rotation_axes=config.rotation_axes)
     bindings = list(bindings)
+    level = reference_level(action.name, demos)
+    if level is not None:
+        layout = layout.model_copy(update={"reference_level": level})
     layout = anchor_layout(layout, demos, bindings, config)
     if augment is not None:
         extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,

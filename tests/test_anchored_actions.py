@@ -165,3 +165,27 @@ def test_held_entity_target_round_trips_and_ignores_the_offset_on_the_end_effect
     for k in range(3):
         np.testing.assert_allclose(decode_policy_action(lay, targets[k], ee[k], place,
                                                         held=held[k]), actions[k], atol=1e-9)
+
+
+def test_goal_level_layout_anchors_the_absolute_goal():
+    lay = layout().model_copy(update={"anchor_x_absolute": True, "reference_level": "goal"})
+    anchor = planar(10.0, 3.0, 0.3)
+    goal = anchor @ planar(-2.2, 0.1, 0.05)  # where every step of the drive is headed
+    rng = np.random.default_rng(1)
+    ees = np.stack([anchor @ planar(rng.uniform(-9, -3), rng.uniform(-3, 3), rng.uniform(-2, 2))
+                    for _ in range(12)])
+    actions = np.array([[*planar_poses(np.linalg.inv(tip) @ goal)[0], 0.0] for tip in ees])
+    targets = policy_targets(lay, actions, ees, np.repeat(anchor[None], len(ees), 0))
+    # one constant target, the goal in the anchor's frame, whatever the robot's pose
+    np.testing.assert_allclose(targets[:, :4], [[-2.2, 0.1, math.cos(0.05), math.sin(0.05)]]
+                               * len(ees), atol=1e-9)
+    for k in range(len(ees)):
+        np.testing.assert_allclose(decode_policy_action(lay, targets[k], ees[k], anchor),
+                                   actions[k], atol=1e-9)
+    # the incremental layout reads the same vector as an advance from where the robot is
+    assert not np.allclose(decode_policy_action(layout(), targets[0], ees[0], anchor),
+                           actions[0], atol=1e-3)
+    # the new fields stay out of the fingerprint at their defaults only
+    assert lay.fingerprint != layout().fingerprint
+    with pytest.raises(ValueError, match="anchor_x_absolute"):
+        ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_x_absolute": True})

@@ -304,3 +304,63 @@ def test_snapshot_state_evaluator_recognises_training_states_through_the_annotat
     with pytest.raises(ExecutionError, match="nowhere:start"):
         SnapshotStateEvaluator(platform.snapshot, ReferenceAnnotator(), graph,
                                {**node_states, 2: frozenset()}, demos, rho)
+
+
+class TwoLevelPanel(SliderPanel):
+    """A panel with a second control prior, ``"half"``: the same reference at half the
+    step, with twice the bounds (a stand-in for a platform's navigation module)."""
+
+    reference_levels = ("half",)
+
+    def __init__(self):
+        super().__init__()
+        self.levels: list[str | None] = []
+
+    def apply(self, action: np.ndarray, level: str | None = None) -> None:
+        self.levels.append(level)
+        super().apply(np.asarray(action) / 2 if level == "half" else action)
+
+    def action_limits(self, level: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        scale = 2.0 if level == "half" else 1.0
+        return -scale * ACTION_LIMITS, scale * ACTION_LIMITS
+
+
+class DoubledSkill(ScriptedSliderSkill):
+    """The scripted skill asking twice as much, for the ``"half"`` level."""
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        return 2.0 * np.asarray(super().select_action(obs))
+
+
+def test_a_skill_at_another_reference_level_is_routed_there():
+    platform = TwoLevelPanel()
+    platform.reset(11, on="slider_a")
+    skills = scripted_skills()
+    half = layout("switch_on").model_copy(update={"reference_level": "half"})
+    skills["switch_on"] = OperatorSkill(DoubledSkill("switch_on"), half)
+    run = Executor(platform, DOMAIN, skills, ENTITY_LABELS, state_evaluator=PanelTruth(platform))
+    outcome = run.run(on("slider_c"), on("slider_a"))
+    assert outcome.success, outcome.reason
+    on_steps = outcome.operators[1].steps
+    assert platform.levels[-on_steps:] == ["half"] * on_steps
+    assert set(platform.levels[:-on_steps]) == {None}
+    # a platform without that level is refused before anything moves
+    plain = SliderPanel()
+    plain.reset(11, on="slider_a")
+    with pytest.raises(OracleError, match="reference level 'half'"):
+        Executor(plain, DOMAIN, skills, ENTITY_LABELS)
+    assert plain.commands == []
+
+
+def test_demonstrations_of_one_skill_must_share_their_reference_level():
+    from bop_core.training import TrainingError, reference_level
+
+    demos = [demonstrate("switch_on", "slider_a", seed, f"on_{seed}") for seed in range(3)]
+    assert reference_level("switch_on", demos) is None
+    demos = [d.model_copy(update={"metadata": {**d.metadata, "reference_level": "half"}})
+             for d in demos]
+    assert reference_level("switch_on", demos) == "half"
+    demos[1] = demos[1].model_copy(update={"metadata": {**demos[1].metadata,
+                                                        "reference_level": None}})
+    with pytest.raises(TrainingError, match="'on_1' at None.*'on_0' at 'half'|different"):
+        reference_level("switch_on", demos)

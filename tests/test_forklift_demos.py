@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 from bop_forklift_adapt.demonstrations import (
     SKILLS,
     OperatorVariability,
@@ -17,8 +18,10 @@ from bop_forklift_adapt.demonstrations import (
     vocabulary,
     yard_arrangements,
 )
+from bop_forklift_adapt.platform import ForkliftPlatform
+from bop_forklift_adapt.sim.planar import compose
 from bop_forklift_adapt.sim.simulator import ForkliftSimulator
-from bop_forklift_adapt.skill_io import place_matrices, pose_row, scene_places
+from bop_forklift_adapt.skill_io import place_matrices, pose_row
 from bop_forklift_adapt.world import SceneSpec, default_scene
 from scipy.spatial.transform import Rotation
 
@@ -165,18 +168,23 @@ def test_an_episode_must_start_at_a_place():
         record_episode(sim, rng, 0, "pallet_a", "zone_1", v)
 
 
-def test_actions_are_control_references_that_replay_the_skill(demos):
+def test_navigation_actions_are_the_goal_the_navigation_module_drives_to(demos):
     nav = next(d for d in demos if d.ground_truth["skill"] == "navigate")
     assert nav.actions.shape[1] == 5 and len(nav.frames) == 10
-    sim = ForkliftSimulator(SceneSpec.model_validate(nav.metadata["scene"]))
-    sim.reset(seed=0, start=tuple(nav.observations["vehicle"][0][:3]))
-    for row in nav.actions:
-        sim.step(row)
-    end = np.array(sim.fork_tip()[:2])
-    goal = np.array(nav.metadata["place_pose"][:2])
-    assert np.linalg.norm(end - goal) < 0.4
-    target = scene_places(sim.scene)[nav.metadata["entities"][0]]
-    assert np.hypot(end[0] - target.x, end[1] - target.y) < 3.0
+    assert nav.metadata["reference_level"] == NAVIGATION_LEVEL
+    # every period asks for the same world goal: the fork tip where the operator parks
+    tips = nav.observations["fork_tip"]
+    goals = np.array([compose(tuple(t[:3]), tuple(a[:3])) for t, a in zip(tips, nav.actions,
+                                                                          strict=True)])
+    assert np.ptp(goals, axis=0).max() < 1e-6
+    assert np.linalg.norm(goals[0, :2] - nav.metadata["place_pose"][:2]) < 0.4
+    assert np.linalg.norm(tips[-1, :2] - goals[0, :2]) < 0.15
+    platform = ForkliftPlatform(SceneSpec.model_validate(nav.metadata["scene"]),
+                                perception_enabled=False)
+    platform.reset(seed=0, start=tuple(nav.observations["vehicle"][0][:3]))
+    platform.apply(nav.actions[0], level=NAVIGATION_LEVEL)
+    end = platform.simulator.fork_tip()
+    assert np.linalg.norm(np.array(end[:2]) - goals[0, :2]) < 0.15
 
 
 def test_demonstrations_round_trip_on_disk(demos, tmp_path):

@@ -14,7 +14,11 @@ pallet's centre line, heading along it. This module converts both ways:
   ``cos theta_A, sin theta_A`` (continuous where the heading wraps), followed by the other
   active action dims unchanged. The advance is incremental because a reference's distance
   is also its speed (a few centimetres per period): an absolute ``x_A`` would carry the
-  network's error over the whole approach length into the speed;
+  network's error over the whole approach length into the speed. A *goal-level* reference
+  (``AnchoredActions.goal_levels``: the layout's ``reference_level`` is a goal for a
+  planner, such as the forklift's navigation module) keeps the absolute ``x_A``
+  (``ObservationLayout.anchor_x_absolute``): a goal is one place whatever the robot's
+  distance to it;
 - execution (:func:`decode_policy_action`): the same target read back into the end-effector
   frame with the *current* poses of the end effector and the anchor, so an action chunk
   keeps pointing at the same place in the anchor's frame while the robot moves.
@@ -52,7 +56,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bop_core.oracle import OracleError
 
-#: Entries of the anchored pose block in the policy's action vector.
+#: Entries of the anchored pose block in the policy's action vector (the first is
+#: ``x_anchor`` in a layout with ``anchor_x_absolute``).
 ANCHORED_POSE_NAMES = ("advance_x_anchor", "y_anchor", "cos_heading_anchor",
                        "sin_heading_anchor")
 
@@ -70,6 +75,8 @@ class AnchoredActions(BaseModel):
     ``height_dim`` (an action entry that changes the end effector's height, m) is encoded
     as the target height above the height anchor (module docstring); ``None`` leaves it.
     ``steer_held``: the target is the held entity's when the skill starts holding one.
+    ``goal_levels``: reference levels (``Demonstration.metadata["reference_level"]``)
+    whose actions are goals, anchored with the absolute ``x_A`` (module docstring).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -81,6 +88,7 @@ class AnchoredActions(BaseModel):
     skip: tuple[str, ...] = ()
     height_dim: int | None = None
     steer_held: bool = True
+    goal_levels: tuple[str, ...] = ()
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -154,7 +162,8 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
     ee_target = _compose(ee_planar, acts[:, pose_dims])
     controlled_target = _compose(ee_target, _relative(ee_planar, controlled))
     target = _relative(anchor_planar, controlled_target)
-    advance = target[:, 0] - _relative(anchor_planar, controlled)[:, 0]
+    advance = target[:, 0] if layout.anchor_x_absolute else \
+        target[:, 0] - _relative(anchor_planar, controlled)[:, 0]
     plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
     plain = acts[:, plain_dims].copy()
     if layout.anchor_height_dim is not None:
@@ -188,7 +197,7 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     heading = math.atan2(vec[3], vec[2])
     ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
     controlled = _controlled(layout, ee_planar, held, 1)
-    along = _relative(anchor_planar, controlled)[0, 0]
+    along = 0.0 if layout.anchor_x_absolute else _relative(anchor_planar, controlled)[0, 0]
     target = _compose(anchor_planar, np.array([[along + vec[0], vec[1], heading]]))
     ee_target = _compose(target, _relative(controlled, ee_planar))
     ee_frame = _relative(ee_planar, ee_target)[0]

@@ -170,8 +170,10 @@ def _drive(demo: Demonstration, cfg: SimulatorConfig, starts: list[Planar], goal
         sim = replay_simulator(demo, cfg, begin, float(_row(demo, "forks", 0)[1]))
         recorder = SkillRecorder(sim, "navigate")
         try:
+            goal_tip = compose(goal, (cfg.forks.tip_x, 0.0, 0.0))
             result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
-                                          on_period=recorder.record_navigation,
+                                          on_period=recorder.navigation_recorder(goal_tip,
+                                                                                 lift),
                                           tolerance=(0.25, 0.12))
         except ControlError as exc:
             last_error = exc

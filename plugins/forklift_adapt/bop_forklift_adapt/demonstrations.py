@@ -26,8 +26,12 @@ classical controller's ``record`` callback, navigation's ``on_period``) and is c
 per control period *after* the reference was applied. It pairs each control reference
 (5,) ``[dx, dy, dtheta, dz, dgamma]`` (m, m, rad, m, rad; fork-tip frame ``F``) with the
 observation taken *before* it, so ``observations[name][t]`` is what the policy saw when
-it chose ``actions[t]``. Observation channels (world frame ``W``, metres / radians, truth
-of the simulator):
+it chose ``actions[t]``. A navigation is recorded at the navigation reference level
+(``metadata["reference_level"] == "navigation"``, paper 4.2.2's K = 2): each period's
+action is the operator's *goal* (the fork tip where the drive ends, in the fork-tip frame
+at the period start, and the lift change), the reference the platform's navigation module
+takes (:mod:`bop_forklift_adapt.navigation.goal_prior`). Observation channels (world
+frame ``W``, metres / radians, truth of the simulator):
 
 - ``ee_pose`` (T, 7): ``T_W_F`` of the fork-tip frame as ``x, y, z`` and quaternion
   ``qx, qy, qz, qw`` (yaw and mast tilt), the training layout's end effector;
@@ -53,7 +57,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -63,7 +67,12 @@ from bop_core.data.demonstration import Demonstration, Snapshot
 from bop_core.errors import ControlError, DemonstrationError
 from bop_core.scenarios.forklift_symbolic import HINTS
 from bop_forklift_adapt.control.classical import ClassicalLoadUnloadController, ClassicalParams
-from bop_forklift_adapt.control.reference import REFERENCE_NAMES, REFERENCE_UNITS
+from bop_forklift_adapt.control.reference import (
+    NAVIGATION_LEVEL,
+    REFERENCE_NAMES,
+    REFERENCE_UNITS,
+    reference_between,
+)
 from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
 from bop_forklift_adapt.platform import symbolic_state
 from bop_forklift_adapt.sim.actuators import ForkParams, fork_tip_matrix, vehicle_pose_for_tip
@@ -118,6 +127,7 @@ class SkillRecorder:
         self.channels: dict[str, list[np.ndarray]] = {}
         self.matrices: dict[str, list[np.ndarray]] = {}
         self.phases: list[tuple[str, int]] = []
+        self.reference_level: str | None = None
         self._places = {name: pose_row(m) for name, m in place_matrices(simulator.scene).items()}
         self._images: list[np.ndarray] = [simulator.snapshot()]
         self._pending = self._capture()
@@ -156,9 +166,21 @@ class SkillRecorder:
         if len(self.actions) % self.frame_every == 0:
             self._images.append(self.sim.snapshot())
 
-    def record_navigation(self, reference: np.ndarray) -> None:
-        """``on_period`` callback of :func:`~bop_forklift_adapt.navigation.navigator.navigate`."""
-        self.record(reference, "navigate")
+    def navigation_recorder(self, goal_tip: Planar, lift: float
+                            ) -> Callable[[np.ndarray], None]:
+        """``on_period`` callback of a navigation to fork-tip goal ``goal_tip`` (world
+        ``(x, y, theta)``) with the forks at ``lift`` (m): every period is recorded at the
+        navigation reference level (:data:`~bop_forklift_adapt.control.reference.
+        NAVIGATION_LEVEL`), the goal in the fork-tip frame at the period start."""
+        self.reference_level = NAVIGATION_LEVEL
+
+        def record(_period_reference: np.ndarray) -> None:
+            values = self._pending[0]
+            tip, forks = values["fork_tip"], values["forks"]
+            goal = (*goal_tip, float(tip[3]) + lift - float(forks[1]))
+            self.record(reference_between(tuple(float(v) for v in tip), goal), "navigate")
+
+        return record
 
     def observations(self) -> dict[str, np.ndarray]:
         """The recorded channels as arrays (module docstring)."""
@@ -190,9 +212,13 @@ class SkillRecorder:
         end = Snapshot(image=self._images[-1], time=float(times[-1]),
                        ground_truth={"state": symbolic_state(self.sim)},
                        metadata={"truth": self.sim.describe()})
+        level = {"reference_level": self.reference_level} if self.reference_level else {}
+        actions_frame = ("navigation goal: the goal fork tip in the fork-tip frame F at the "
+                         "period start" if self.reference_level else
+                         "fork-tip frame F at the period start")
         meta = {"action_names": list(REFERENCE_NAMES), "units": list(REFERENCE_UNITS),
-                "platform": "forklift-adapt",
-                "frames": {"actions": "fork-tip frame F at the period start",
+                "platform": "forklift-adapt", **level,
+                "frames": {"actions": actions_frame,
                            "observations": "world W",
                            EE_CHANNEL: "fork-tip frame F in W: x y z (m), qx qy qz qw"},
                 "phases": [list(p) for p in self.phases], **metadata,
@@ -370,7 +396,7 @@ def _operator_navigate(sim: ForkliftSimulator, tip_goal: Planar, lift: float,
             "lift": lift, "start_vehicle": list(start_vehicle), "goal_vehicle": list(goal),
             "carried": [b.id for b in sim.pallets if b.carried]}
     result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
-                                  on_period=recorder.record_navigation,
+                                  on_period=recorder.navigation_recorder(goal_tip, lift),
                                   tolerance=variability.arrival_tolerance)
     if not result.reached:
         raise ControlError(f"{demo_id}: operator navigation to {place} ended "

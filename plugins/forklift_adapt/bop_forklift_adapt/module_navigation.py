@@ -9,8 +9,9 @@ tracking, ending with the operators' straight run-in) drives there. It is used t
 the learned load and unload skills independently of the learned navigation policy
 (``evaluate_cycle(..., navigation="module")``); it is not a learned policy.
 
-The policy runs the whole drive inside its first :meth:`select_action` (the navigation
-module steps the simulator itself), then commands standstill and reports termination.
+Its action is that goal at the navigation reference level (anchored in the target place's
+frame, as the learned navigate skill's): the executor hands it to the platform's
+navigation prior, which drives there, and the skill terminates after that one goal.
 Which entity is the target comes from the navigate layout's action anchor
 (:mod:`bop_core.skills.anchored`: the place nearest where the demonstrations end).
 """
@@ -23,9 +24,8 @@ import numpy as np
 
 from bop_core.errors import PolicyError
 from bop_core.oracle import ObservationLayout
-from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
-from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
-from bop_forklift_adapt.sim.planar import Planar, compose, relative
+from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
+from bop_forklift_adapt.sim.planar import Planar, relative
 
 
 def _planar(matrix: np.ndarray) -> Planar:
@@ -87,54 +87,39 @@ def _relative_height(layout: ObservationLayout, obs: np.ndarray, entity: str | N
 
 
 class ModuleNavigationSkill:
-    """SkillPolicy: drive to the demonstrated goal with the navigation module (module
-    docstring). ``platform`` is the :class:`~bop_forklift_adapt.platform.ForkliftPlatform`
-    being executed on; ``goals`` the fork-tip goal in the target place's frame without
-    and with a pallet on the forks (the forks' load sensor: the simulator's carried flag).
+    """SkillPolicy: ask the navigation module for the demonstrated goal (module docstring).
+    ``platform`` is the :class:`~bop_forklift_adapt.platform.ForkliftPlatform` being
+    executed on; ``goals`` the fork-tip goal in the target place's frame without and with
+    a pallet on the forks (the forks' load sensor: the simulator's carried flag).
     """
 
     def __init__(self, platform, layout: ObservationLayout, goals: tuple[Planar, Planar]):
-        if layout.action_anchor is None:
-            raise PolicyError("module navigation needs the navigate layout's action anchor to "
-                              "know the target place; train with anchored actions")
+        if layout.action_anchor is None or not layout.anchor_x_absolute or \
+                layout.reference_level != NAVIGATION_LEVEL:
+            raise PolicyError("module navigation needs a navigate layout at the navigation "
+                              "reference level with absolute anchored goals; retrain with "
+                              "forklift_training_config()")
         self.platform = platform
         self.layout = layout
         self.goals = goals
         self.reset()
 
     def reset(self) -> None:
-        self._place_world: Planar | None = None
-        self.reached: bool | None = None
+        self._vector: np.ndarray | None = None
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
-        if self._place_world is None:
-            place_in_tip = target_in_ee(self.layout, obs, self.layout.action_anchor)
-            tip = self.platform.fork_tip_estimate()
-            self._place_world = compose(_planar(tip), place_in_tip)
-            self._height_anchor_z = float(tip[2, 3]) + _relative_height(
-                self.layout, obs, self.layout.height_anchor)
-            sim = self.platform.simulator
-            carrying = any(b.carried for b in sim.pallets)
-            goal_tip = compose(self._place_world, self.goals[int(carrying)])
-            result = navigate_with_run_in(sim, vehicle_pose_for_tip(goal_tip, sim.config.forks))
-            if self.platform.perception_enabled:
-                self.platform.pallet_perception.update()
-            self.reached = result.reached
-        return self._standstill()
-
-    def _standstill(self) -> np.ndarray:
-        """The anchored policy action that decodes to "stay where you are": no advance, the
-        tip's own lateral position and heading in the target place's frame."""
-        tip = self.platform.fork_tip_estimate()
-        tip_in_place = relative(_planar(tip), self._place_world)
-        vector = np.zeros(self.layout.reduced_action_size + 1)
-        vector[1:4] = (tip_in_place[1], math.cos(tip_in_place[2]), math.sin(tip_in_place[2]))
-        if self.layout.anchor_height_dim is not None:  # hold the forks' height
-            plain = [d for d in self.layout.active_action_dims
-                     if d not in self.layout.anchor_pose_dims]
-            vector[4 + plain.index(self.layout.anchor_height_dim)] = \
-                float(tip[2, 3]) - self._height_anchor_z
-        return vector
+        if self._vector is None:
+            carrying = any(b.carried for b in self.platform.simulator.pallets)
+            goal = self.goals[int(carrying)]
+            vector = np.zeros(self.layout.reduced_action_size + 1)
+            vector[:4] = (goal[0], goal[1], math.cos(goal[2]), math.sin(goal[2]))
+            if self.layout.anchor_height_dim is not None:  # hold the forks' height
+                plain = [d for d in self.layout.active_action_dims
+                         if d not in self.layout.anchor_pose_dims]
+                vector[4 + plain.index(self.layout.anchor_height_dim)] = -_relative_height(
+                    self.layout, obs, self.layout.height_anchor)
+            self._vector = vector
+        return self._vector.copy()
 
     def termination(self, history: np.ndarray) -> float:
-        return 1.0 if self._place_world is not None else 0.0
+        return 1.0 if self._vector is not None else 0.0

@@ -50,13 +50,19 @@ from bop_core.errors import PerceptionError, PlatformError
 from bop_core.geometry import Pose, PoseEstimate
 from bop_core.planning.model import Atom
 from bop_forklift_adapt.control.prior import ForkliftControlPrior
-from bop_forklift_adapt.control.reference import REFERENCE_LIMITS
+from bop_forklift_adapt.control.reference import (
+    NAVIGATION_LEVEL,
+    NAVIGATION_LIMITS,
+    REFERENCE_LIMITS,
+    validate_navigation_goal,
+)
 from bop_forklift_adapt.localization.mapper import PalletMapper, PalletMapperConfig
 from bop_forklift_adapt.localization.measurements import (
     GnssFix,
     OdometryIncrement,
     PalletDetection,
 )
+from bop_forklift_adapt.navigation.goal_prior import NavigationGoalPrior
 from bop_forklift_adapt.sim.actuators import ForkState, fork_tip_matrix
 from bop_forklift_adapt.sim.detector import camera_matrix
 from bop_forklift_adapt.sim.planar import Planar, planar_of_matrix, pose_of_matrix, relative
@@ -245,6 +251,8 @@ class ForkliftPlatform:
     """
 
     name = PLATFORM_NAME
+    #: Reference levels :meth:`apply` takes besides the per-period control reference.
+    reference_levels = (NAVIGATION_LEVEL,)
 
     def __init__(self, scene: SceneSpec | None = None, start: Planar = (4.0, 0.0, 0.0),
                  simulator: ForkliftSimulator | None = None,
@@ -256,6 +264,7 @@ class ForkliftPlatform:
         self.pallet_perception = MappedPalletPerception(self.simulator, mapper_config)
         self.perception: MappedPalletPerception | YardPerception = self.pallet_perception
         self.control_prior = ForkliftControlPrior(self.simulator)
+        self.navigation_prior = NavigationGoalPrior(self.simulator)
         self.perception_enabled = perception_enabled
         self.thresholds = thresholds or StateThresholds()
         self.observe_images = observe_images
@@ -275,6 +284,7 @@ class ForkliftPlatform:
         if self.perception is not self.pallet_perception and \
                 callable(getattr(self.perception, "reset", None)):
             self.perception.reset()
+        self.navigation_prior.reset()
         self._ready = True
         self._stopped = False
 
@@ -318,12 +328,27 @@ class ForkliftPlatform:
             arrays["image"] = self.simulator.snapshot()
         return arrays
 
-    def apply(self, action: np.ndarray) -> None:
-        """Track one control reference ``[dx, dy, dtheta, dz, dgamma]`` for one period."""
+    def apply(self, action: np.ndarray, level: str | None = None) -> None:
+        """Track one control reference ``[dx, dy, dtheta, dz, dgamma]`` for one period, or
+        at ``level`` :data:`~bop_forklift_adapt.control.reference.NAVIGATION_LEVEL` drive
+        to the goal it gives (:class:`~bop_forklift_adapt.navigation.goal_prior.
+        NavigationGoalPrior`, relative to the estimated fork tip)."""
         self._require_ready("apply")
         if self._stopped:
             raise PlatformError("ForkliftPlatform.apply() after stop(); reset() to continue")
-        self.control_prior.track(np.asarray(action, dtype=float))
+        if level is None:
+            self.navigation_prior.reset()
+            self.control_prior.track(np.asarray(action, dtype=float))
+            self._update_map()
+            return
+        if level != NAVIGATION_LEVEL:
+            raise PlatformError(f"ForkliftPlatform.apply(): unknown reference level {level!r}; "
+                                f"it offers {list(self.reference_levels)} and the default")
+        tip = planar_of_matrix(self.fork_tip_estimate())
+        self.navigation_prior.apply(validate_navigation_goal(action), tip,
+                                    on_period=lambda _reference: self._update_map())
+
+    def _update_map(self) -> None:
         if self.perception_enabled:
             self.pallet_perception.update()
 
@@ -346,10 +371,12 @@ class ForkliftPlatform:
         """True after :meth:`stop` until the next :meth:`reset`."""
         return self._stopped
 
-    def action_limits(self) -> tuple[np.ndarray, np.ndarray]:
+    def action_limits(self, level: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Per-period bounds ``(low, high)`` (5,) of the control reference ``[dx, dy,
-        dtheta, dz, dgamma]`` (m, m, rad, m, rad); the prior saturates beyond them."""
-        return -REFERENCE_LIMITS.copy(), REFERENCE_LIMITS.copy()
+        dtheta, dz, dgamma]`` (m, m, rad, m, rad); the prior saturates beyond them. At the
+        navigation level: the bounds of a goal."""
+        limits = NAVIGATION_LIMITS if level == NAVIGATION_LEVEL else REFERENCE_LIMITS
+        return -limits.copy(), limits.copy()
 
     def project(self, demonstration: Demonstration, source_entity: str, target_entity: str
                 ) -> Demonstration:

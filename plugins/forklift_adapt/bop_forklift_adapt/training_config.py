@@ -24,6 +24,12 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   ``dy`` error at 4 cm, more than the 6 cm pocket clearance allows; the fork height is the
   target height above the place (a per-period ``dz`` integrated the network's bias and set
   a carried pallet down 1 m short of its drop-off);
+- **navigate at the navigation reference level** (:data:`~bop_forklift_adapt.control.
+  reference.NAVIGATION_LEVEL`, paper 4.2.2's K = 2): its demonstrations record the goal
+  the operator drove to, and the skill learns that goal in the target place's frame
+  (absolute ``x_A``); the platform's navigation module drives there. Learned per period
+  (the path tracker's carrot), 10 demonstrations over a dozen routes with reverse segments
+  never reached a goal: the policy hovered 1-2 m off it or reversed, every trial;
 - **action chunks** (``horizon`` 16, 8 executed): the sub-policy commits to a motion
   instead of re-drawing a mode every period;
 - **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
@@ -45,6 +51,7 @@ from typing import Any
 from bop_core.segmentation import SegmentationConfig
 from bop_core.skills.anchored import AnchoredActions
 from bop_core.training import TrainingConfig
+from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 
 #: Phases per skill: navigate is one motion; load is one line drive in + lift + retract
 #: (the change points do not place the lift consistently); unload is place | lower +
@@ -92,7 +99,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         segmentation=SegmentationConfig(min_size=5, smoothing=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
-                                         height_dim=REFERENCE_HEIGHT_DIM))
+                                         height_dim=REFERENCE_HEIGHT_DIM,
+                                         goal_levels=(NAVIGATION_LEVEL,)))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},

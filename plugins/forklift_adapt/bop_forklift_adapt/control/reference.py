@@ -10,7 +10,8 @@ side shift takes up directly (eq. 11, ``s_d = y'_P``); ``dx`` is the distance to
 the period and ``dtheta`` the heading change. ``dgamma`` only matters when reversing: it
 places the front-axle goal of the mirrored controller (eqs. 8-10 themselves have no
 articulation goal). Entries beyond
-:data:`REFERENCE_LIMITS` are clipped (actuator saturation).
+:data:`REFERENCE_LIMITS` are clipped (actuator saturation). At the navigation level
+(:data:`NAVIGATION_LEVEL`) the same vector is the goal of the navigation module instead.
 
 Tracking one period (:class:`PeriodTracker`): at the period start the target pose
 ``T_W_F ⊕ (dx, dy, dtheta)`` is fixed in the world. At every physics step
@@ -54,6 +55,13 @@ REFERENCE_UNITS = ("m", "m", "rad", "m", "rad")
 REFERENCE_SIZE = len(REFERENCE_NAMES)
 #: Largest magnitude of each entry per control period.
 REFERENCE_LIMITS = np.array([1.0, 1.5, 0.8, 0.3, 1.4])
+#: The reference level of the navigation module (``ForkliftPlatform.apply(reference,
+#: level=NAVIGATION_LEVEL)``): the same five entries give the *goal* of a navigation, the
+#: goal fork tip in the current fork-tip frame and its height change, which Hybrid A*
+#: plus path tracking (ending with a straight run-in) drive to; ``dgamma`` is unused.
+NAVIGATION_LEVEL = "navigation"
+#: Largest magnitude of each entry of a navigation goal (m, m, rad, m, rad).
+NAVIGATION_LIMITS = np.array([60.0, 60.0, math.pi, 0.3, 1.4])
 #: Longitudinal distances below this (m) count as reached.
 ARRIVAL_TOLERANCE = 1e-3
 
@@ -76,6 +84,19 @@ def validate_reference(reference: np.ndarray | list[float]) -> np.ndarray:
         raise ControlError(f"control reference has non-finite entries {array.tolist()}; "
                            "check the policy output")
     return np.clip(array, -REFERENCE_LIMITS, REFERENCE_LIMITS)
+
+
+def validate_navigation_goal(reference: np.ndarray | list[float]) -> np.ndarray:
+    """A navigation goal (5,) as floats, clipped to :data:`NAVIGATION_LIMITS`; raises
+    :class:`ControlError` for a wrong shape or non-finite entries."""
+    try:
+        array = np.asarray(reference, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ControlError(f"navigation goal must be {REFERENCE_SIZE} numbers: {exc}") from exc
+    if array.shape != (REFERENCE_SIZE,) or not np.all(np.isfinite(array)):
+        raise ControlError(f"navigation goal must be {REFERENCE_SIZE} finite numbers "
+                           f"{REFERENCE_NAMES}, got {array.tolist()}")
+    return np.clip(array, -NAVIGATION_LIMITS, NAVIGATION_LIMITS)
 
 
 def reference_between(tip: tuple[float, float, float, float],
