@@ -294,6 +294,30 @@ class _OperatorFailure(Exception):
         self.outcome = outcome
 
 
+def _layout_levels(layout: ObservationLayout) -> set[str | None]:
+    """The reference levels a layout's actions are at (its phases' where they differ)."""
+    return {layout.reference_level} | {p.reference_level for p in layout.phase_anchors}
+
+
+class _Poses(NamedTuple):
+    """The end effector's world pose (4, 4), the perceived poses by track id and the track
+    id of every layout entity, at one step."""
+
+    ee: np.ndarray
+    poses: Mapping[str, Pose]
+    keys: Mapping[str, str]
+
+    def frames(self, layout: ObservationLayout) -> _Frames:
+        """The frames ``layout`` (one phase's view) decodes its actions with."""
+        def pose(entity: str | None) -> np.ndarray | None:
+            return None if entity is None else self.poses[self.keys[entity]].as_matrix()
+
+        if layout.action_anchor is None:
+            return _Frames(self.ee, None, None, None)
+        return _Frames(self.ee, pose(layout.action_anchor), pose(layout.height_anchor),
+                       pose(layout.held_entity))
+
+
 class _Frames(NamedTuple):
     """World poses ``(4, 4)`` of the end effector and of the layout's action anchor, height
     anchor and held entity (``None`` where the layout has none) at the observation's time."""
@@ -351,7 +375,8 @@ class Executor:
         self.limits = self._action_limits()
         self._check_skills()
         self.level_limits = {level: self._action_limits(level) for level in
-                             {s.layout.reference_level for s in self.skills.values()} - {None}}
+                             {lv for s in self.skills.values()
+                              for lv in _layout_levels(s.layout)} - {None}}
 
     @classmethod
     def from_library(cls, platform: Any, library: Any, **kwargs: Any) -> Executor:
@@ -398,9 +423,8 @@ class Executor:
                     f"operator {name!r}: the skill commands {skill.layout.action_size} action "
                     f"dims but platform {getattr(self.platform, 'name', '?')!r} takes "
                     f"{len(self.limits[0])}")
-            level = skill.layout.reference_level
             offered = tuple(getattr(self.platform, "reference_levels", ()) or ())
-            if level is not None and level not in offered:
+            for level in _layout_levels(skill.layout) - {None} - set(offered):
                 raise OracleError(
                     f"operator {name!r}: the skill's actions are at reference level {level!r} "
                     f"but platform {getattr(self.platform, 'name', '?')!r} offers "
@@ -596,7 +620,7 @@ class Executor:
         return estimates
 
     def _observation(self, layout: ObservationLayout, binding: Mapping[str, str],
-                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any], _Frames]:
+                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any], _Poses]:
         """The oracle observation, the raw platform channels and the poses an anchored
         layout decodes its actions with."""
         raw = self.platform.observe()
@@ -608,15 +632,8 @@ class Executor:
         obs = build_observation(layout, poses, ee, binding, grounding=grounding)
         if not np.isfinite(obs).all():
             raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
-        anchor = height = held = None
-        if layout.action_anchor is not None:
-            keys = entity_keys(layout, binding, grounding)
-            anchor = poses[keys[layout.action_anchor]].as_matrix()
-            if layout.height_anchor is not None:
-                height = poses[keys[layout.height_anchor]].as_matrix()
-            if layout.held_entity is not None:
-                held = poses[keys[layout.held_entity]].as_matrix()
-        return obs, raw, _Frames(ee.as_matrix(), anchor, height, held)
+        keys = entity_keys(layout, binding, grounding) if layout.action_anchor else {}
+        return obs, raw, _Poses(ee.as_matrix(), poses, keys)
 
     def _clamp(self, action: np.ndarray, level: str | None = None
                ) -> tuple[np.ndarray, bool]:
@@ -658,7 +675,7 @@ class Executor:
         policy.reset()
         history: deque[np.ndarray] = deque(maxlen=self.config.history_length)
         try:
-            obs, raw, frames = self._observation(layout, binding, grounding)
+            obs, raw, scene = self._observation(layout, binding, grounding)
         except BopError as exc:  # sensors, malformed poses, an observation the oracle refuses
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
@@ -673,24 +690,26 @@ class Executor:
             phase_name = getattr(policy, "phase_name", None)
             try:
                 reduced = np.asarray(policy.select_action(obs), dtype=float)
-                if layout.action_anchor is None:
-                    full = expand_action(layout, reduced)
+                view = layout.for_phase(phase if layout.phase_anchors else None)
+                if view.action_anchor is None:
+                    full = expand_action(view, reduced)
                 else:
-                    full = decode_policy_action(layout, reduced, frames.ee, frames.anchor,
+                    frames = scene.frames(view)
+                    full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
                                                 frames.height_anchor, frames.held)
-                sent, clamped = self._clamp(full, layout.reference_level)
+                sent, clamped = self._clamp(full, view.reference_level)
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:
-                if layout.reference_level is None:
+                if view.reference_level is None:
                     self.platform.apply(sent)
                 else:
-                    self.platform.apply(sent, level=layout.reference_level)
+                    self.platform.apply(sent, level=view.reference_level)
             except BopError as exc:
                 raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
             steps += 1
             try:
-                next_obs, raw, frames = self._observation(layout, binding, grounding)
+                next_obs, raw, scene = self._observation(layout, binding, grounding)
             except BopError as exc:
                 raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) \
                     from exc

@@ -60,7 +60,39 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
                  "held_entity")
 #: Layout fields added later, left out of the fingerprint while they hold their default
 #: (so layouts saved before they existed keep their fingerprint).
-OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False}
+OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
+                   "anchor_relative_pose": False, "phase_anchors": []}
+
+
+class PhaseAnchor(BaseModel):
+    """How one phase of an automaton acts: the entity its planar target is expressed in
+    (:mod:`bop_core.skills.anchored`; ``None`` in an unanchored layout), the entity it
+    steers while holding one, the entity its height is measured from, and the platform
+    reference level of its actions (:mod:`bop_core.reference_levels`; a goal level keeps
+    the absolute anchored ``x``), and whether its lateral and heading entries are changes
+    (``anchor_relative_pose``)."""
+
+    model_config = ConfigDict(frozen=True)
+    action_anchor: str | None = None
+    held_entity: str | None = None
+    height_anchor: str | None = None
+    reference_level: str | None = None
+    anchor_x_absolute: bool = False
+    anchor_relative_pose: bool = False
+
+
+def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
+    """A layout's JSON dict as it is fingerprinted: without the anchor fields when it has
+    no action anchor and without :data:`OPTIONAL_FIELDS` at their defaults (so layouts
+    saved before those fields existed keep their fingerprint)."""
+    out = dict(data)
+    if out.get("action_anchor") is None:
+        for key in ANCHOR_FIELDS:
+            out.pop(key, None)
+    for key, default in OPTIONAL_FIELDS.items():
+        if key in out and out[key] == default:
+            out.pop(key)
+    return out
 
 
 class OracleError(BopError):
@@ -128,10 +160,16 @@ class ObservationLayout(BaseModel):
     held_entity: str | None = None
     #: The anchored x entry is the target's absolute ``x_A`` (a goal), not an advance.
     anchor_x_absolute: bool = False
+    #: The anchored lateral and heading entries are changes from the controlled frame's
+    #: current ``y_A`` and heading, not absolute (a phase that holds its line, e.g. a
+    #: retract out of a pallet's pockets).
+    anchor_relative_pose: bool = False
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.
     reference_level: str | None = None
+    #: Per automaton phase, its own anchoring (empty: every phase uses the fields above).
+    phase_anchors: tuple[PhaseAnchor, ...] = ()
 
     @model_validator(mode="after")
     def _check_consistency(self) -> ObservationLayout:
@@ -177,6 +215,17 @@ class ObservationLayout(BaseModel):
                                              or self.held_entity == self.action_anchor):
             raise ValueError(f"held_entity {self.held_entity!r} needs an action anchor and "
                              "must be another of the entities")
+        for k, phase in enumerate(self.phase_anchors):
+            named = (phase.action_anchor, phase.held_entity, phase.height_anchor)
+            anchored = self.action_anchor is not None
+            if (phase.action_anchor is not None) != anchored or \
+                    any(e is not None and e not in self.entities for e in named) or \
+                    (phase.height_anchor is None) != (self.anchor_height_dim is None) or \
+                    (phase.anchor_x_absolute and not anchored):
+                raise ValueError(f"phase_anchors[{k}] {phase.model_dump()}: a phase is "
+                                 "anchored exactly when the layout is, names entities among "
+                                 f"{self.entities} and has a height anchor exactly when "
+                                 "anchor_height_dim is set")
         if self.anchor_x_absolute and self.action_anchor is None:
             raise ValueError("anchor_x_absolute needs an action anchor")
         if self.action_names and len(self.action_names) != self.action_size:
@@ -184,19 +233,24 @@ class ObservationLayout(BaseModel):
                              f"{self.action_size}")
         return self
 
+    def for_phase(self, phase: int | None) -> ObservationLayout:
+        """The layout as automaton phase ``phase`` acts: its :class:`PhaseAnchor` in the
+        anchor and level fields (``self`` when phases share the layout's)."""
+        if not self.phase_anchors or phase is None:
+            return self
+        if not 0 <= phase < len(self.phase_anchors):
+            raise OracleError(f"operator {self.operator!r}: no phase {phase} among its "
+                              f"{len(self.phase_anchors)} anchored phases")
+        return self.model_copy(update={**self.phase_anchors[phase].model_dump(),
+                                       "phase_anchors": ()})
+
     # --- identity -----------------------------------------------------------------------
     @property
     def fingerprint(self) -> str:
         """SHA-256 (hex) of the canonical JSON of this layout (an unanchored layout hashes
         without the anchor fields, and :data:`OPTIONAL_FIELDS` at their default are left
         out, as layouts saved before they existed)."""
-        data = self.model_dump(mode="json")
-        if data.get("action_anchor") is None:
-            for key in ANCHOR_FIELDS:
-                data.pop(key, None)
-        for key, default in OPTIONAL_FIELDS.items():
-            if data.get(key, default) == default:
-                data.pop(key, None)
+        data = canonical_layout_data(self.model_dump(mode="json"))
         canonical = json.dumps(data, sort_keys=True,
                                separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(canonical.encode("utf-8")).hexdigest()

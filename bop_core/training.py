@@ -435,6 +435,48 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
     return ObservationLayout.model_validate({**layout.model_dump(), **update})
 
 
+def anchor_phases(layout: ObservationLayout, demos: Sequence[Demonstration],
+                  bindings: Sequence[DemonstrationBinding], segmentations: Sequence[Any],
+                  config: TrainingConfig, phase_levels: Sequence[str | None] = ()
+                  ) -> ObservationLayout:
+    """``layout`` with one :class:`~bop_core.oracle.PhaseAnchor` per automaton phase when
+    the phases act differently, else unchanged: each phase's reference level
+    (``phase_levels``, :func:`~bop_core.reference_levels.segment_by_levels`) and, with
+    ``config.anchored_actions.per_phase``, its own anchors
+    (:func:`~bop_core.skills.anchored.choose_phase_anchors`: an unload's place phase steers
+    the carried pallet onto the drop-off, its retract backs out of the pallet it has set
+    down). ``segmentations`` are those of ``demos``, in order."""
+    from bop_core.oracle import PhaseAnchor
+
+    anchored = config.anchored_actions
+    count = segmentations[0].n_phases if segmentations else 1
+    levels = list(phase_levels) or [layout.reference_level] * count
+    shared = PhaseAnchor(action_anchor=layout.action_anchor, held_entity=layout.held_entity,
+                         height_anchor=layout.height_anchor)
+    phases = [shared] * count
+    if layout.action_anchor is not None and anchored.per_phase and count > 1:
+        from bop_core.skills.anchored import choose_phase_anchors
+
+        stacks = []
+        for demo, b in zip(demos, bindings, strict=True):
+            ee, poses = demonstration_poses(demo, layout, b.binding, config)
+            stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
+        phases = choose_phase_anchors(layout, stacks, [seg.phases() for seg in segmentations],
+                                      anchored, [np.asarray(d.actions) for d in demos])
+    anchored_layout = layout.action_anchor is not None
+    phases = [p.model_copy(update={"reference_level": level,
+                                   "anchor_x_absolute": anchored_layout and (
+                                       level in anchored.goal_levels
+                                       if level is not None else layout.anchor_x_absolute)})
+              for p, level in zip(phases, levels, strict=True)]
+    as_layout = shared.model_copy(update={"reference_level": layout.reference_level,
+                                          "anchor_x_absolute": layout.anchor_x_absolute})
+    if all(p == as_layout for p in phases):
+        return layout
+    return ObservationLayout.model_validate({**layout.model_dump(),
+                                             "phase_anchors": [p.model_dump() for p in phases]})
+
+
 # --- fingerprints and markers ---------------------------------------------------------------
 def _digest(*parts: Any) -> str:
     hasher = hashlib.sha256()
@@ -660,6 +702,9 @@ class PreparedOperator(BaseModel):
     actions: list[np.ndarray]
     segmentation: SkillSegmentation
     fingerprint: str
+    #: Per phase, the actions encoded as that phase acts (a layout with ``phase_anchors``);
+    #: empty when every phase shares ``actions``.
+    phase_actions: list[list[np.ndarray]] = []
 
 
 def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
@@ -691,43 +736,59 @@ def prepare_operator(action: Action, bindings: Sequence[DemonstrationBinding],
     if level is not None:
         layout = layout.model_copy(update={"reference_level": level})
     layout = anchor_layout(layout, demos, bindings, config)
+    recorded = len(demos)
     if augment is not None:
         extra, extra_bindings = augment_operator(bindings, demonstrations, layout.entities,
                                                  augment, tell)
         tell(f"{action.name}: {len(extra)} projected demonstrations added to {len(demos)}")
         extra = [trim_leading_phases(d, config.trim_leading_phases) for d in extra]
         demos, bindings = demos + extra, bindings + extra_bindings
+    from bop_core.reference_levels import segment_by_levels
+
+    segmentation, phase_levels = segment_by_levels(
+        demos, config.n_phases.get(action.name),
+        lambda parts, n: segment_skill(parts, config.segmentation, n_phases=n))
+    layout = anchor_phases(layout, demos[:recorded], bindings[:recorded],
+                           segmentation.segmentations[:recorded], config, phase_levels)
+    views = [layout.for_phase(j) for j in range(segmentation.n_phases)] \
+        if layout.phase_anchors else [layout]
     observations = [demonstration_observations(d, layout, b.binding, config)
                     for d, b in zip(demos, bindings, strict=True)]
-    actions = [policy_actions(d, d.actions, layout, b.binding, config)
-               for d, b in zip(demos, bindings, strict=True)]
-    segmentation = segment_skill(demos, config.segmentation,
-                                 n_phases=config.n_phases.get(action.name))
+    phase_actions = [[policy_actions(d, d.actions, view, b.binding, config)
+                      for d, b in zip(demos, bindings, strict=True)] for view in views]
     ids = [d.id for d in demos]
     if config.corrective.copies:
-        extra = _corrective_copies(action.name, demos, bindings, layout, segmentation, config)
+        extra = _corrective_copies(action.name, demos, bindings, views, segmentation, config)
         observations += extra[0]
-        actions += extra[1]
+        for actions_of_view, more in zip(phase_actions, extra[1], strict=True):
+            actions_of_view += more
         ids += extra[2]
         segmentation = segmentation.model_copy(
             update={"segmentations": [*segmentation.segmentations, *extra[3]]})
         tell(f"{action.name}: {len(extra[2])} corrective copies added")
     breakpoints = [list(s.breakpoints) for s in segmentation.segmentations]
     settings = config.model_dump(mode="json", exclude={"n_phases", "threads"})
-    fingerprint = _digest(settings, layout.fingerprint, ids, *observations, *actions,
+    fingerprint = _digest(settings, layout.fingerprint, ids, *observations,
+                          *[a for actions_of_view in phase_actions for a in actions_of_view],
                           breakpoints)
+    actions = phase_actions[0]
     return PreparedOperator(action=action, layout=layout, demonstrations=ids,
                             observations=observations, actions=actions,
-                            segmentation=segmentation, fingerprint=fingerprint)
+                            segmentation=segmentation, fingerprint=fingerprint,
+                            phase_actions=phase_actions if len(phase_actions) > 1 else [])
 
 
 def _corrective_copies(operator: str, demos: Sequence[Demonstration],
-                       bindings: Sequence[DemonstrationBinding], layout: ObservationLayout,
-                       segmentation: SkillSegmentation, config: TrainingConfig
-                       ) -> tuple[list[np.ndarray], list[np.ndarray], list[str], list[Any]]:
-    """Observations, pruned actions, ids and segmentations of the corrective copies
+                       bindings: Sequence[DemonstrationBinding],
+                       views: Sequence[ObservationLayout], segmentation: SkillSegmentation,
+                       config: TrainingConfig
+                       ) -> tuple[list[np.ndarray], list[list[np.ndarray]], list[str],
+                                  list[Any]]:
+    """Observations, policy actions (one list per layout view: per phase of a layout with
+    phase anchors), ids and segmentations of the corrective copies
     (:mod:`bop_core.skills.corrective`) of every demonstration, seeded by the run seed,
     the operator and the demonstration."""
+    layout = views[0]
     from bop_core.skills.corrective import draw_offsets, relabel_planar_actions
 
     corrective = config.corrective
@@ -735,14 +796,16 @@ def _corrective_copies(operator: str, demos: Sequence[Demonstration],
         raise TrainingError(f"operator {operator!r}: corrective.pose_action_dims "
                             f"{corrective.pose_action_dims} do not fit its "
                             f"{layout.action_size} action dims")
-    observations, actions, ids, segmentations = [], [], [], []
+    observations, ids, segmentations = [], [], []
+    actions: list[list[np.ndarray]] = [[] for _ in views]
     for demo, binding, seg in zip(demos, bindings, segmentation.segmentations, strict=True):
         rng = np.random.default_rng(part_seed(config.seed, operator, 0, f"corrective {demo.id}"))
         for k, offset in enumerate(draw_offsets(corrective, rng)):
             observations.append(demonstration_observations(demo, layout, binding.binding,
                                                            config, offset))
             full = relabel_planar_actions(demo.actions, offset, corrective.pose_action_dims)
-            actions.append(policy_actions(demo, full, layout, binding.binding, config, offset))
+            for view, out in zip(views, actions, strict=True):
+                out.append(policy_actions(demo, full, view, binding.binding, config, offset))
             ids.append(f"{demo.id}~corrective{k}")
             segmentations.append(seg.model_copy(update={"demonstration_id": ids[-1]}))
     return observations, actions, ids, segmentations
@@ -787,8 +850,12 @@ def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingCo
     entries = []
     min_steps = []
     for j in range(segmentation.n_phases):
-        data = _phase_data(prepared.observations, prepared.actions, breakpoints, j, delta,
-                           config.phase_overlap, int(config.diffusion.get("motion_lag", 0)))
+        actions = prepared.phase_actions[j] if prepared.phase_actions else prepared.actions
+        phases = layout.phase_anchors
+        overlap = 0 if j > 0 and phases and \
+            phases[j].reference_level != phases[j - 1].reference_level else config.phase_overlap
+        data = _phase_data(prepared.observations, actions, breakpoints, j, delta,
+                           overlap, int(config.diffusion.get("motion_lag", 0)))
         phase_dir = automaton_dir / f"phase_{j:02d}"
         fingerprint = _digest(prepared.fingerprint, j)
         marker = _read_marker(phase_dir / MARKER_FILE)
@@ -802,9 +869,11 @@ def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingCo
         max_steps = math.ceil(config.phase_step_margin * data.longest) + config.phase_step_extra
         threshold = config.termination_config(layout).threshold
         min_steps.append(int(config.phase_min_fraction * data.shortest))
+        level = layout.for_phase(j if phases else None).reference_level
+        goal = level is not None and level in config.anchored_actions.goal_levels
         entries.append(PhaseManifest(name=f"phase_{j}", directory=f"phase_{j:02d}",
                                      max_steps=max_steps, threshold=threshold,
-                                     termination="predictor"))
+                                     termination="goal" if goal else "predictor"))
     for stale in sorted(automaton_dir.glob("phase_*")):
         if stale.is_dir() and stale.name not in {e.directory for e in entries}:
             shutil.rmtree(stale)

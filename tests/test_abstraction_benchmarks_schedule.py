@@ -45,9 +45,11 @@ def test_labels_without_edges_pull_a_verification_graph_into_learning():
     learning, pending, tried = [small], [middle, large], []
     labels = sorted(small.labels)
     assert not any(e.label == "MOVE" for e in small.edges)
-    ASPAbstractionSolver._cover_labels(learning, pending, labels, tried, lambda _m: None)
-    assert [g.name for g in learning] == [small.name, middle.name]
-    assert pending == [large] and "MOVE" in tried[0]
+    solver = ASPAbstractionSolver()
+    solver._cover_labels(learning, pending, labels, tried, lambda _m: None)
+    # the middle graph shows every label: it leads, the small one is verified first
+    assert [g.name for g in learning] == [middle.name]
+    assert pending == [small, large] and "MOVE" in tried[0]
 
 
 def test_grid_model_with_two_predicates_is_found_and_verified():

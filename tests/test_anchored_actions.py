@@ -189,3 +189,49 @@ def test_goal_level_layout_anchors_the_absolute_goal():
     assert lay.fingerprint != layout().fingerprint
     with pytest.raises(ValueError, match="anchor_x_absolute"):
         ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_x_absolute": True})
+
+
+def test_each_phase_of_an_unload_gets_its_own_anchor():
+    from bop_core.skills.anchored import choose_phase_anchors
+
+    place = planar(5.9, 0.0, 0.0)  # nearer the retracted forks than the pallet set down
+    ees, pallet = [], []
+    for k in range(40):  # phase 0: carry the pallet 2 m onto the place
+        ee = planar(3.0 + 0.05 * k, 0.02 * np.sin(k / 5), 0.0)
+        ees.append(ee)
+        pallet.append(ee @ planar(1.0, 0.0, 0.0))
+    set_down = pallet[-1].copy()
+    for k in range(30):  # phase 1: the pallet stays, the forks back out of it
+        ees.append(planar(5.0 - 0.05 * k, 0.02 * np.sin(2.0), 0.0))
+        pallet.append(set_down)
+    demo = (np.stack(ees), {"?p": np.stack(pallet), "?l": np.repeat(place[None], 70, 0)})
+    lay = layout().model_copy(update={"operator": "unload", "parameters": ("?p", "?l"),
+                                      "entities": ("?p", "?l"), "action_anchor": "?l",
+                                      "held_entity": "?p", "fields": (),
+                                      "observation_size": 0})
+    phases = choose_phase_anchors(lay, [demo], [[(0, 40), (40, 70)]],
+                                  AnchoredActions(enabled=True))
+    assert [(p.action_anchor, p.held_entity) for p in phases] == [("?l", "?p"), ("?p", None)]
+    anchored = lay.model_copy(update={"phase_anchors": tuple(phases)})
+    assert anchored.for_phase(1).action_anchor == "?p" and anchored.for_phase(1).held_entity \
+        is None and anchored.for_phase(0).held_entity == "?p"
+    assert anchored.fingerprint != lay.fingerprint and lay.for_phase(1) is lay
+    with pytest.raises(OracleError, match="no phase 2"):
+        anchored.for_phase(2)
+
+
+def test_relative_pose_phase_holds_its_line_with_a_constant_target():
+    lay = layout().model_copy(update={"anchor_relative_pose": True})
+    anchor = planar(10.0, 3.0, 0.3)
+    rng = np.random.default_rng(2)
+    ees = np.stack([anchor @ planar(-1.0 - 0.05 * k, rng.uniform(-0.1, 0.1),
+                                    rng.uniform(-0.1, 0.1)) for k in range(10)])
+    actions = np.array([[-0.05, 0.0, 0.0, 0.0]] * 10)  # straight back along the own heading
+    targets = policy_targets(lay, actions, ees, np.repeat(anchor[None], 10, 0))
+    np.testing.assert_allclose(targets[:, 2:4], [[1.0, 0.0]] * 10, atol=1e-9)
+    assert np.abs(targets[:, 1]).max() <= 0.05 * math.sin(0.1) + 1e-9  # own heading's drift
+    absolute = policy_targets(layout(), actions, ees, np.repeat(anchor[None], 10, 0))
+    assert np.ptp(absolute[:, 1]) > 0.05  # absolute, the same retract asks for many lines
+    for k in range(10):
+        np.testing.assert_allclose(decode_policy_action(lay, targets[k], ees[k], anchor),
+                                   actions[k], atol=1e-9)

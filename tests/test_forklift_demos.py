@@ -216,3 +216,36 @@ def test_a_chained_session_is_one_walk_through_the_yard():
     # the canonical session: pallet_a to zone_1, then pallet_b to zone_2
     assert "(at pallet_a zone_1)" in chain[-1].end.ground_truth["state"]
     assert "(at pallet_b zone_2)" in chain[-1].end.ground_truth["state"]
+
+
+def test_an_approach_recorded_as_a_goal_is_a_navigation_level_phase():
+    from bop_forklift_adapt.augment import project_demonstration
+    from bop_forklift_adapt.demonstrations import (
+        OperatorVariability,
+        start_pose_at,
+        yard_scene,
+    )
+    from bop_forklift_adapt.skill_io import scene_places
+
+    from bop_core.reference_levels import level_segments
+
+    rng = np.random.default_rng(6)
+    v = OperatorVariability(approach_as_goal=True)
+    scene = yard_scene(default_scene(), {"pallet_a": "site_pallet_a", "pallet_b": "zone_2"},
+                       rng, v)
+    sim = ForkliftSimulator(scene)
+    sim.reset(seed=1, start=start_pose_at(scene_places(scene)["site_pallet_b"], rng, v,
+                                          sim.config.forks))
+    load = next(d for d in record_episode(sim, rng, 0, "pallet_a", "zone_1", v)
+                if d.ground_truth["skill"] == "load_pallet")
+    segments = level_segments(load)
+    assert [level for _, level in segments] == [NAVIGATION_LEVEL, None]
+    assert load.metadata["phases"][0][0] == "approach_goal"
+    # the goal is the pre-insertion pose: on the pallet's centre line, facing it
+    tip = load.observations["fork_tip"][0]
+    goal = compose(tuple(tip[:3]), tuple(load.actions[0][:3]))
+    pallet = sim.scene.pallet("pallet_a").pose
+    rel = compose((0.0, 0.0, -pallet.theta), (goal[0] - pallet.x, goal[1] - pallet.y, 0.0))
+    assert abs(rel[1]) < 0.15 and -2.6 < rel[0] < -1.9
+    projected = project_demonstration(load, "pallet_a", "pallet_b")
+    assert [level for _, level in level_segments(projected)] == [NAVIGATION_LEVEL, None]

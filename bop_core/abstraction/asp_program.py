@@ -15,6 +15,7 @@ from importlib import resources
 
 from clingo import SymbolType
 
+from bop_core.errors import AbstractionError
 from bop_core.graph.model import TransitionGraph
 from bop_core.planning.model import Action, Atom, Domain, Predicate
 
@@ -97,8 +98,14 @@ def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
 
 
 def bound_facts(labels: Sequence[str], max_predicates: int, max_predicate_arity: int,
-                max_action_arity: int) -> list[str]:
+                max_action_arity: int, label_arities: Sequence[int] = ()) -> list[str]:
+    """Facts of a tier's bounds; ``label_arities`` (one per label, in label order) bound
+    each label's parameters on its own (``label_arity/2``), else ``max_action_arity``."""
     facts = [f"label({k})." for k in range(1, len(labels) + 1)]
+    if label_arities and len(label_arities) != len(labels):
+        raise AbstractionError(f"label_arities {list(label_arities)} do not match the "
+                         f"{len(labels)} labels {list(labels)}")
+    facts += [f"label_arity({k},{a})." for k, a in enumerate(label_arities, start=1)]
     facts.append(f"pslot(1..{max_predicates}).")
     facts.append(f"max_pred_arity({max_predicate_arity}).")
     facts.append(f"max_action_arity({max_action_arity}).")

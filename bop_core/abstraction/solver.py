@@ -3,16 +3,19 @@
 Paper section 4.3.2 (after Bonet & Geffner, ECAI 2020; Rodriguez et al., KR 2021).
 The search runs an outer loop over small hyperparameters, cheapest first:
 
-- ``n`` objects of the (smallest) learning graph, ``p`` predicate slots, ``k`` largest
-  action arity; the order is by ``n + p``, then ``n``, then ``k``. Configurations that the
-  graph alone rules out (too few ground atoms to tell its nodes apart, or fewer
-  groundings than a label's out-degree) are skipped without a solver call.
+- ``n`` objects of the leading learning graph, ``p`` predicate slots, ``k`` largest
+  action arity (for ``k >= 3`` also per-label bounds, some labels ``k - 1``), ordered by
+  an estimated cost (``_configs``). Configurations that the graph alone rules out (too few
+  ground atoms to tell its nodes apart, or fewer groundings than a label's out-degree)
+  are skipped without a solver call; tiers proven unsatisfiable stay refuted while
+  graphs join the learning set.
 - Each configuration is one clingo call on ``encodings/strips.lp``: satisfiability within
   ``call_time_s``; the first model found is then optimised (fewer predicates, parameters
   and literals) for up to ``optimize_time_s``.
 - Every model is checked by the independent verifier (``verify.py``) on every input
   graph; graphs given for verification only get their valuations from a multi-shot
-  fixed-model solve over growing balls around node 0 (up to the whole graph) whose
+  fixed-model solve (the model as facts, ``fixed_model.lp``) over growing balls around
+  node 0 (radius 1 first, up to the whole graph) whose
   candidates are confirmed by the verifier (a refuted candidate is added as a nogood and
   the same grounding re-solved; after a few, the next wider ball is grounded).
 - Iterative deepening keeps a timed-out tier's grounded program (``clingo_call.py``) and
@@ -27,6 +30,7 @@ unobserved transitions; their number is minimised first.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import deque
@@ -60,13 +64,33 @@ __all__ = ["ASPAbstractionSolver", "CallOutcome", "SearchConfig", "ball_subgraph
 
 @dataclass(frozen=True)
 class SearchConfig:
+    """One tier of upper bounds: ``objects`` (of the leading learning graph),
+    ``predicates`` slots and the largest ``action_arity``. ``label_arities`` (one bound
+    per label, in the solve's label order; empty: every label has ``action_arity``) lets
+    some labels have fewer parameters: their groundings are then never grounded."""
+
     objects: int
     predicates: int
     action_arity: int
+    label_arities: tuple[int, ...] = ()
+
+    def arity_bound(self, label_index: int) -> int:
+        """The parameter bound of the label at ``label_index`` (0-based)."""
+        return self.label_arities[label_index] if self.label_arities else self.action_arity
+
+    def includes(self, other: SearchConfig) -> bool:
+        """Whether every model within ``other``'s bounds is within this tier's."""
+        if self.objects < other.objects or self.predicates < other.predicates:
+            return False
+        count = max(len(self.label_arities), len(other.label_arities))
+        if count == 0:
+            return self.action_arity >= other.action_arity
+        return all(self.arity_bound(i) >= other.arity_bound(i) for i in range(count))
 
     def __str__(self) -> str:
-        return (f"objects<={self.objects} predicates<={self.predicates} "
-                f"action_arity<={self.action_arity}")
+        arity = (f"action_arity<={self.action_arity}" if not self.label_arities else
+                 "label_arities<=" + ",".join(map(str, self.label_arities)))
+        return f"objects<={self.objects} predicates<={self.predicates} {arity}"
 
 
 def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
@@ -80,19 +104,30 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
 
 
 def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int,
-                       bound_parameters: int = 0, nodes: int = 0) -> float:
+                       bound_parameters: int = 0, nodes: int = 0,
+                       label_edges: Sequence[int] = ()) -> float:
     """Rough size of the ground successor constraints: edges x groundings x (ground atoms
     over a grounding's objects, plus the objects; see ``encodings/strips.lp``).
 
     With entity hints binding ``bound_parameters`` parameters of every edge, an edge has
     only ``n ** (k - bound)`` groundings; the applicability rules (``nodes`` x all
-    groundings x predicates) then dominate.
+    groundings x predicates) then dominate. With per-label arities, a label's edges
+    (``label_edges``, in label order; else an even share of ``edges``) have its own
+    groundings.
     """
     n = max(config.objects, 1)
-    free = max(config.action_arity - bound_parameters, 0)
-    # per (edge, grounding): the atoms over the grounding's objects, and its objects
-    atoms = config.predicates * min(n, max(config.action_arity, 1)) ** pred_arity + n
-    return edges * n ** free * atoms + nodes * n ** config.action_arity * config.predicates
+    arities = config.label_arities or (config.action_arity,)
+    shares = list(label_edges) if len(label_edges) == len(arities) else \
+        [edges / len(arities)] * len(arities)
+    total = 0.0
+    for k, share in zip(arities, shares, strict=True):
+        free = max(k - bound_parameters, 0)
+        # per (edge, grounding): the atoms over the grounding's objects, and its objects
+        atoms = config.predicates * min(n, max(k, 1)) ** pred_arity + n
+        total += share * n ** free * atoms
+        # applicability: nodes x groundings x predicates (the labels' mean groundings)
+        total += nodes * n ** k * config.predicates / len(arities)
+    return total
 
 
 def _reachable_from_root(graph: TransitionGraph) -> set[int]:
@@ -233,7 +268,11 @@ class ASPAbstractionSolver:
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
     atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
     about 3 GiB here); ``budget_growth``: factor by which the cost budget of the tier
-    schedule grows per pass (larger: fewer, wider passes).
+    schedule grows per pass (larger: fewer, wider passes); ``max_split_labels``,
+    ``split_from_arity``: with up to this many labels, tiers whose arity bound ``k`` is at
+    least ``split_from_arity`` also come with per-label bounds (some labels ``k - 1``);
+    ``extra_objects``: a further learning graph (a ball of a refuting graph) may have up
+    to this many objects more than the leading graph's tier bound.
     """
 
     name = "asp"
@@ -241,7 +280,9 @@ class ASPAbstractionSolver:
     def __init__(self, call_time_s: float = 5.0, optimize_time_s: float = 4.0,
                  threads: int = 2, max_objects: int = 14, max_predicates: int = 7,
                  max_action_arity: int = 3, domain_name: str = "learned",
-                 max_ground_size: float = 6e5, budget_growth: float = 4.0):
+                 max_ground_size: float = 6e5, budget_growth: float = 4.0,
+                 max_split_labels: int = 3, split_from_arity: int = 3,
+                 extra_objects: int = 3):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -251,6 +292,9 @@ class ASPAbstractionSolver:
         self.domain_name = domain_name
         self.max_ground_size = max_ground_size
         self.budget_growth = budget_growth
+        self.max_split_labels = max_split_labels
+        self.split_from_arity = split_from_arity
+        self.extra_objects = extra_objects
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -286,6 +330,7 @@ class ASPAbstractionSolver:
         # balls around node 0 of refuting graphs: name -> (radius, nodes that keep the
         # completeness constraint)
         self._balls: dict[str, tuple[int, set[int]]] = {}
+        self._refuted: dict[tuple, set[SearchConfig]] = {}
         pending = sorted(verify_graphs, key=lambda g: (len(g.nodes), len(g.edges)))
         tried: list[str] = []
         self._cover_labels(learning, pending, labels, tried, say)
@@ -357,24 +402,36 @@ class ASPAbstractionSolver:
         return Abstraction(domain=model.domain, objects=all_objects, node_states=states,
                            stats=stats, report_lines=list(tried))
 
-    @staticmethod
-    def _cover_labels(learning: list, pending: list, labels: Sequence[str],
+    def _cover_labels(self, learning: list, pending: list, labels: Sequence[str],
                       tried: list[str], say: Progress) -> None:
         """Move verification graphs into the learning set, smallest first, until every
         label has an edge in it: a label without edges cannot be learned (any schema that
-        is never applicable fits), and the first larger graph would refute it."""
-        def missing() -> set[str]:
-            seen = {e.label for g in learning for e in g.edges}
+        is never applicable fits), and the first larger graph would refute it.
+
+        A donor that shows every label alone leads the learning set and the graphs that
+        lacked labels are verified instead (before the other verification graphs): the
+        tiers are sized on the leading graph, and a joint solve is slower than one on the
+        larger graph. Hinted learning graphs always stay."""
+        def missing(graphs: Sequence[TransitionGraph]) -> set[str]:
+            seen = {e.label for g in graphs for e in g.edges}
             return set(labels) - seen
-        while missing():
-            gaps = missing()
+        hinted = any(self._graph_hints(g.name) is not None for g in learning)
+        while missing(learning):
+            gaps = missing(learning)
             donor = next((g for g in pending if any(e.label in gaps for e in g.edges)), None)
             if donor is None:
                 return
             pending.remove(donor)
-            learning.append(donor)
-            tried.append(f"labels {sorted(gaps)} have no edges in the learning graphs; "
-                         f"learning from {donor.name} too")
+            if not hinted and not missing([donor]):
+                pending[:0] = learning
+                tried.append(f"labels {sorted(gaps)} have no edges in the learning graphs; "
+                             f"learning from {donor.name}, verifying on "
+                             f"{[g.name for g in learning]}")
+                learning[:] = [donor]
+            else:
+                learning.append(donor)
+                tried.append(f"labels {sorted(gaps)} have no edges in the learning graphs; "
+                             f"learning from {donor.name} too")
             say(tried[-1])
 
     def _learn_from_refutation(self, refuted: TransitionGraph, learning: list,
@@ -415,15 +472,22 @@ class ASPAbstractionSolver:
     # ------------------------------------------------------------------ outer loop
     def _configs(self, graph: TransitionGraph, bounds: AbstractionBounds,
                  skipped: list[str], edges: int | None = None, bound: int = 0,
-                 hinted: bool = False) -> list[tuple[SearchConfig, float]]:
+                 hinted: bool = False, labels: Sequence[str] | None = None,
+                 label_edges: Sequence[int] = (),
+                 others: Sequence[tuple[TransitionGraph, int]] = ()
+                 ) -> list[tuple[SearchConfig, float]]:
         """Every tier of upper bounds ``(n, p, k)`` that the graph does not rule out, with
         its search cost estimate, cheapest first; inside a tier the solver minimises.
 
         The cost is :func:`grounding_estimate` plus the distinct-valuation rules (node
-        pairs x ground atoms), times ``p * k**3`` (predicate slots and
-        parameter tuples multiply the schema choices; arity-3 tiers are slow to refute).
-        Without hints, objects, predicates and arity vary independently
-        (``1..max``); with hints (objects pinned) a tier has ``n + 1`` predicate slots.
+        pairs x ground atoms), times ``p`` and the labels' mean ``k**3`` (predicate slots
+        and parameter tuples multiply the schema choices; arity-3 tiers are slow to
+        refute). Without hints, objects, predicates and arity vary independently
+        (``1..max``), and besides a uniform arity bound ``k >= split_from_arity`` every
+        nonempty proper subset of the ``labels`` may keep ``k`` while the others get
+        ``k - 1`` (per-label arity tiers: a label with fewer parameters grounds far fewer
+        tuples, n**k grows fast); with hints
+        (objects pinned) a tier has ``n + 1`` predicate slots and one arity bound.
         Tiers the graph alone rules out (too few ground atoms to tell its nodes apart,
         fewer groundings than a label's out-degree, or an estimated ground program above
         ``max_ground_size``) are listed in ``skipped`` without a solver call.
@@ -434,8 +498,11 @@ class ASPAbstractionSolver:
             else bounds.max_action_arity
         arity = bounds.max_predicate_arity
         degree = _max_out_degree(graph)
+        labels = list(labels) if labels is not None else sorted(degree)
+        needed = [degree.get(lab, 0) for lab in labels]
         bits = math.log2(max(len(graph.nodes), 1))
         ns = [bounds.num_objects] if bounds.num_objects is not None else range(1, max_n + 1)
+        split = not hinted and 1 < len(labels) <= self.max_split_labels
         out: list[tuple[SearchConfig, float]] = []
         for n in ns:
             ps = [min(max_p, n + 1)] if hinted else range(1, max_p + 1)
@@ -443,27 +510,60 @@ class ASPAbstractionSolver:
                 # an action with more parameters than there are objects repeats an object
                 # in every grounding: such tiers are left out
                 for k in range(min(1, max_k), min(max_k, max(n, 1)) + 1):
-                    config = SearchConfig(n, p, k)
-                    if p * max(n, 1) ** arity < bits:
-                        skipped.append(f"{config}: ruled out without solving: too few ground "
-                                       f"atoms to tell {len(graph.nodes)} nodes apart")
-                        continue
-                    if any(max(n, 1) ** k < d for d in degree.values()):
-                        skipped.append(f"{config}: ruled out without solving: fewer groundings "
-                                       "than a label's out-degree")
-                        continue
-                    size = grounding_estimate(edges or len(graph.edges), config, arity,
-                                              bound_parameters=bound, nodes=len(graph.nodes))
-                    if size > self.max_ground_size:
-                        skipped.append(f"{config}: ruled out without solving: about {size:.1e} "
-                                       "ground constraints exceed max_ground_size")
-                        continue
-                    # plus the distinct-valuation rules: node pairs x ground atoms
-                    pairs = len(graph.nodes) * (len(graph.nodes) - 1) / 2
-                    size += pairs * p * max(n, 1) ** arity
-                    out.append((config, size * p * max(k, 1) ** 3))
+                    vectors: list[tuple[int, ...]] = [()]
+                    if split and k >= self.split_from_arity:
+                        vectors += [tuple(k if i in keep else k - 1 for i in range(len(labels)))
+                                    for size in range(1, len(labels))
+                                    for keep in itertools.combinations(range(len(labels)),
+                                                                       size)]
+                    for vector in vectors:
+                        config = SearchConfig(n, p, k, vector)
+                        cost = self._tier_cost(graph, config, arity, bits, needed, skipped,
+                                               edges or len(graph.edges), bound, label_edges,
+                                               others)
+                        if cost is not None:
+                            out.append((config, cost))
         out.sort(key=lambda item: (item[1], item[0].objects, item[0].predicates))
         return out
+
+    def _tier_cost(self, graph: TransitionGraph, config: SearchConfig, arity: int,
+                   bits: float, needed: Sequence[int], skipped: list[str], edges: int,
+                   bound: int, label_edges: Sequence[int],
+                   others: Sequence[tuple[TransitionGraph, int]] = ()) -> float | None:
+        """The cost estimate of one tier (see :meth:`_configs`), or None (and a line in
+        ``skipped``) when the graph rules it out. ``others``: the further learning
+        graphs and how many objects more than the leading graph's they may have."""
+        n, p = max(config.objects, 1), config.predicates
+        if p * n ** arity < bits:
+            skipped.append(f"{config}: ruled out without solving: too few ground "
+                           f"atoms to tell {len(graph.nodes)} nodes apart")
+            return None
+        if any(n ** config.arity_bound(i) < d for i, d in enumerate(needed)):
+            skipped.append(f"{config}: ruled out without solving: fewer groundings "
+                           "than a label's out-degree")
+            return None
+        size = grounding_estimate(edges, config, arity, bound_parameters=bound,
+                                  nodes=len(graph.nodes), label_edges=label_edges)
+        if size > self.max_ground_size:
+            skipped.append(f"{config}: ruled out without solving: about {size:.1e} "
+                           "ground constraints exceed max_ground_size")
+            return None
+        if others:
+            # the order follows each learning graph's own program: its edges, nodes and
+            # object bound (the leading graph's n plus its offset)
+            size = 0.0
+            for g, offset in ((graph, 0), *others):
+                own = SearchConfig(n + offset, p, config.action_arity, config.label_arities)
+                size += grounding_estimate(len(g.edges), own, arity, bound_parameters=bound,
+                                           nodes=len(g.nodes))
+                size += len(g.nodes) * (len(g.nodes) - 1) / 2 * p * (n + offset) ** arity
+        else:
+            # plus the distinct-valuation rules: node pairs x ground atoms
+            pairs = len(graph.nodes) * (len(graph.nodes) - 1) / 2
+            size += pairs * p * n ** arity
+        arities = config.label_arities or (config.action_arity,)
+        schema = sum(max(k, 1) ** 3 for k in arities) / len(arities)
+        return size * p * schema
 
     @staticmethod
     def _frontier(configs: list[tuple[SearchConfig, float]], budget: float,
@@ -472,8 +572,7 @@ class ASPAbstractionSolver:
         ones left out: a tier's models include those of every smaller tier."""
         inside = [c for c, cost in configs if cost <= budget]
         def dominated(c: SearchConfig) -> bool:
-            return any(d != c and d.objects >= c.objects and d.predicates >= c.predicates
-                       and d.action_arity >= c.action_arity for d in inside)
+            return any(d != c and d.includes(c) for d in inside)
         return [c for c in inside if not dominated(c) and c not in refuted]
 
     def _search(self, learning: list[TransitionGraph], labels: list[str],
@@ -492,13 +591,26 @@ class ASPAbstractionSolver:
         bound = 0
         if first_hints is not None and first_hints.edges:
             bound = min(len(v) for v in first_hints.edges.values())
+        label_edges = [sum(1 for g in learning for e in g.edges if e.label == lab)
+                       for lab in labels]
         configs = self._configs(learning[0], bounds, skipped,
                                 edges=sum(len(g.edges) for g in learning), bound=bound,
-                                hinted=first_hints is not None)
+                                hinted=first_hints is not None, labels=labels,
+                                label_edges=label_edges,
+                                others=[(g, 0 if bounds.num_objects or self._graph_hints(g.name)
+                                         else self.extra_objects) for g in learning[1:]])
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         if not configs:
             return None, {}
-        refuted: set[SearchConfig] = set()
+        # tiers proven unsatisfiable stay so while graphs only join the learning set (a
+        # ball of a refuting graph, or a wider one: constraints only grow); they are kept
+        # per mode, leading graph and bounds (tiers count the leading graph's objects)
+        key = (complete, learning[0].name, bounds.model_dump_json())
+        refuted: set[SearchConfig] = self._refuted.setdefault(key, set())
+        if refuted:
+            tried.append(f"{mode}: {len(refuted)} tiers refuted with {learning[0].name} "
+                         "leading stay refuted")
+            say(tried[-1])
         # grounded tiers that ran out of time, kept for the next pass to resume (learnt
         # nogoods and all) while their estimated size fits twice max_ground_size
         grounded: dict[SearchConfig, tuple[GroundedProgram, float]] = {}
@@ -528,10 +640,10 @@ class ASPAbstractionSolver:
                     say(tried[-1])
                     return None, {}
                 programs = bound_facts(labels, config.predicates, bounds.max_predicate_arity,
-                                       config.action_arity)
+                                       config.action_arity, config.label_arities)
                 for i, g in enumerate(learning, start=1):
                     rng = (config.objects, config.objects) if bounds.num_objects else \
-                        (1, config.objects + (0 if i == 1 else 3))
+                        (1, config.objects + (0 if i == 1 else self.extra_objects))
                     complete_nodes = (self._balls[g.name][1] if g.name in self._balls
                                       else None) if complete else set()
                     graph_hints = self._graph_hints(g.name)
@@ -558,7 +670,8 @@ class ASPAbstractionSolver:
                                               self.threads)
                     size = grounding_estimate(sum(len(g.edges) for g in learning), config,
                                               bounds.max_predicate_arity,
-                                              nodes=sum(len(g.nodes) for g in learning))
+                                              nodes=sum(len(g.nodes) for g in learning),
+                                              label_edges=label_edges)
                 out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
                 tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
                              + ("(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"))
@@ -585,8 +698,7 @@ class ASPAbstractionSolver:
     @staticmethod
     def _implied(config: SearchConfig, refuted: set[SearchConfig]) -> bool:
         """Whether a refuted tier includes ``config`` (so ``config`` is refuted too)."""
-        return any(r.objects >= config.objects and r.predicates >= config.predicates
-                   and r.action_arity >= config.action_arity for r in refuted)
+        return any(r.includes(config) for r in refuted)
 
     # ------------------------------------------------------------------ entity hints
     def _graph_hints(self, name: str) -> EntityHints | None:
@@ -631,7 +743,7 @@ class ASPAbstractionSolver:
         return failures
 
     def find_valuation(self, domain: Domain, labels: Sequence[str], graph: TransitionGraph,
-                       *, deadline: float | None = None, radius: int = 2,
+                       *, deadline: float | None = None, radius: int = 1,
                        max_candidates: int = 12, max_objects: int | None = None,
                        ) -> tuple[dict[int, frozenset[Atom]], list[str]] | None:
         """Objects and node valuations under which ``domain`` regenerates ``graph``.

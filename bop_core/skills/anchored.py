@@ -44,6 +44,15 @@ moves: for a load the pallet, for an unload the drop-off place (the pallet rides
 forks), for a navigation its target (the place nearest where it ends).
 The choice is stored in the layout (``ObservationLayout.action_anchor``) with the pose
 dims (``anchor_pose_dims``), so the executor decodes what the policy was trained on.
+
+Per phase (``AnchoredActions.per_phase``, :func:`choose_phase_anchors`). The phases of an
+automaton may act on different things: an unload steers the carried pallet onto the
+drop-off, then backs the forks out of the pallet it has set down. Each phase then gets its
+own anchor, held entity and height anchor (``ObservationLayout.phase_anchors``), and a
+phase whose lateral and heading targets are much more constant as *changes* from the
+current pose than as absolute values (a retract holds whatever line it is on) encodes
+them that way (``anchor_relative_pose``). The executor decodes each step with its phase's
+entry, and each phase's sub-policy is trained on the demonstrations encoded as it acts.
 """
 
 from __future__ import annotations
@@ -77,6 +86,11 @@ class AnchoredActions(BaseModel):
     ``steer_held``: the target is the held entity's when the skill starts holding one.
     ``goal_levels``: reference levels (``Demonstration.metadata["reference_level"]``)
     whose actions are goals, anchored with the absolute ``x_A`` (module docstring).
+    ``per_phase``: each phase of a multi-phase automaton chooses its own anchor, held
+    entity and height anchor (:func:`choose_phase_anchors`). Off by default: on the
+    forklift's unload (its retract anchored to the pallet set down) it pushed pallets
+    further than the skill-wide anchor did (``bop demo forklift``, 20 trials: 5 % strong /
+    10 % soft against 5 % / 40 %).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -89,6 +103,7 @@ class AnchoredActions(BaseModel):
     height_dim: int | None = None
     steer_held: bool = True
     goal_levels: tuple[str, ...] = ()
+    per_phase: bool = False
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -162,8 +177,13 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
     ee_target = _compose(ee_planar, acts[:, pose_dims])
     controlled_target = _compose(ee_target, _relative(ee_planar, controlled))
     target = _relative(anchor_planar, controlled_target)
-    advance = target[:, 0] if layout.anchor_x_absolute else \
-        target[:, 0] - _relative(anchor_planar, controlled)[:, 0]
+    now = _relative(anchor_planar, controlled)
+    advance = target[:, 0] if layout.anchor_x_absolute else target[:, 0] - now[:, 0]
+    if layout.anchor_relative_pose:
+        target = target.copy()
+        target[:, 1] -= now[:, 1]
+        target[:, 2] = np.arctan2(np.sin(target[:, 2] - now[:, 2]),
+                                  np.cos(target[:, 2] - now[:, 2]))
     plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
     plain = acts[:, plain_dims].copy()
     if layout.anchor_height_dim is not None:
@@ -197,8 +217,12 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     heading = math.atan2(vec[3], vec[2])
     ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
     controlled = _controlled(layout, ee_planar, held, 1)
-    along = 0.0 if layout.anchor_x_absolute else _relative(anchor_planar, controlled)[0, 0]
-    target = _compose(anchor_planar, np.array([[along + vec[0], vec[1], heading]]))
+    now = _relative(anchor_planar, controlled)[0]
+    along = 0.0 if layout.anchor_x_absolute else now[0]
+    lateral = vec[1]
+    if layout.anchor_relative_pose:
+        lateral, heading = lateral + now[1], heading + now[2]
+    target = _compose(anchor_planar, np.array([[along + vec[0], lateral, heading]]))
     ee_target = _compose(target, _relative(controlled, ee_planar))
     ee_frame = _relative(ee_planar, ee_target)[0]
     full = np.zeros(layout.action_size)
@@ -241,13 +265,14 @@ def carried_at_start(ee: np.ndarray, entity: np.ndarray, travel: float) -> bool:
 
 def choose_anchor(operator: str, entities: Sequence[str],
                   demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
-                  config: AnchoredActions) -> str:
+                  config: AnchoredActions, prefer: Sequence[str] = ()) -> str:
     """The anchor entity of ``operator``: ``config.anchors[operator]`` if given, else,
     among the ``entities`` that no demonstration carries at its start, the first the
     skill moves (the object it acts on: a pallet being loaded), else the one nearest the
     end effector where the demonstrations end (median planar distance: a navigation's
-    target rather than its start). ``demos`` holds one ``(ee stack, {entity: stack})`` per
-    demonstration. Raises :class:`OracleError` when every entity is carried."""
+    target rather than its start); before the nearest, the first of ``prefer`` that is
+    free. ``demos`` holds one ``(ee stack, {entity: stack})`` per demonstration. Raises
+    :class:`OracleError` when every entity is carried."""
     if operator in config.anchors:
         anchor = config.anchors[operator]
         if anchor not in entities:
@@ -267,7 +292,7 @@ def choose_anchor(operator: str, entities: Sequence[str],
                                                - stacks[entity][0, :2, 3])
                                 for _, stacks in demos])) > config.carried_tolerance
 
-    acted_on = [e for e in free if moved(e)]
+    acted_on = [e for e in free if moved(e)] + [e for e in prefer if e in free]
     if acted_on:
         return acted_on[0]
 
@@ -293,3 +318,75 @@ def choose_height_anchor(operator: str, entities: Sequence[str],
             return entity
     raise OracleError(f"operator {operator!r}: every entity {tuple(entities)} moves in its "
                       "demonstrations; none can anchor the height (set height_dim=None)")
+
+
+def _spread(layout, parts, actions) -> np.ndarray:
+    """Standard deviations of the lateral target (m) and heading (rad) of ``layout`` over
+    the phase samples ``parts`` with their control references ``actions``."""
+    rows = []
+    for (ee, stacks), acts in zip(parts, actions, strict=True):
+        if len(acts) == 0:
+            continue
+        held = stacks[layout.held_entity] if layout.held_entity else None
+        height = stacks[layout.height_anchor] if layout.height_anchor else None
+        rows.append(policy_targets(layout, acts, ee, stacks[layout.action_anchor], height, held))
+    if not rows:
+        return np.zeros(2)
+    targets = np.concatenate(rows)
+    return np.array([targets[:, 1].std(), np.arctan2(targets[:, 3], targets[:, 2]).std()])
+
+
+def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
+                         phase_ranges: Sequence[Sequence[tuple[int, int]]],
+                         config: AnchoredActions,
+                         actions: Sequence[np.ndarray] | None = None) -> list:
+    """One :class:`~bop_core.oracle.PhaseAnchor` per phase of ``layout``'s operator: the
+    rules of :func:`choose_anchor` (an override in ``config.anchors`` holds for every
+    phase), the held entity and :func:`choose_height_anchor` applied to each phase's
+    samples ``phase_ranges[d][j] = (start, end)`` of demonstration ``d``. An entity the
+    skill moves somewhere in its demonstrations is preferred as a phase's anchor once it
+    is free: after setting a pallet down, the retract backs out of that pallet's pockets
+    instead of steering the pallet it no longer holds. With the demonstrations' control
+    references ``actions``, a phase whose lateral and heading targets are at least twice as
+    constant as changes from the current pose (a retract holds its line whatever the
+    line is) gets ``anchor_relative_pose``."""
+    from bop_core.oracle import PhaseAnchor
+
+    operator, entities = layout.operator, layout.entities
+    # a phase keeps the skill's height anchor (chosen over the whole skill: a place, whose
+    # height is known exactly) while it stays put in that phase; a pallet that merely
+    # rests during a short phase would carry the map's height error into the fork height
+    skill_moved = [e for e in entities
+                   if float(np.median([np.linalg.norm(stacks[e][-1, :2, 3] - stacks[e][0, :2, 3])
+                                       for _, stacks in demos])) > config.carried_tolerance]
+    counts = {len(r) for r in phase_ranges}
+    if len(counts) != 1:
+        raise OracleError(f"operator {operator!r}: its demonstrations have different phase "
+                          f"counts {sorted(counts)}; segment them into the same phases")
+    phases = []
+    for j in range(counts.pop()):
+        parts = [(ee[r[j][0]:r[j][1]], {e: s[r[j][0]:r[j][1]] for e, s in stacks.items()})
+                 for (ee, stacks), r in zip(demos, phase_ranges, strict=True)]
+        anchor = config.anchors.get(operator) or choose_anchor(operator, entities, parts, config,
+                                                               prefer=skill_moved)
+        held = [e for e in entities if e != anchor and config.steer_held and
+                all(carried_at_start(ee, stacks[e], config.carried_travel)
+                    for ee, stacks in parts)]
+        height = None
+        if layout.anchor_height_dim is not None:  # the skill's own height anchor, if still
+            preferred = layout.height_anchor or anchor
+            height = choose_height_anchor(operator, entities, parts, preferred,
+                                          config.carried_tolerance)
+        phase = PhaseAnchor(action_anchor=anchor, held_entity=held[0] if held else None,
+                            height_anchor=height)
+        if actions is not None:
+            view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": (),
+                                             "anchor_relative_pose": False})
+            acts = [a[r[j][0]:r[j][1]] for a, r in zip(actions, phase_ranges, strict=True)]
+            absolute = _spread(view, parts, acts)
+            relative = _spread(view.model_copy(update={"anchor_relative_pose": True}), parts,
+                               acts)
+            if np.all(relative <= 0.5 * absolute):
+                phase = phase.model_copy(update={"anchor_relative_pose": True})
+        phases.append(phase)
+    return phases

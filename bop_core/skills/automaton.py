@@ -88,6 +88,18 @@ class SkillPhase:
         return float(self.policy.termination(history))
 
 
+class GoalExecuted:
+    """The termination of a phase whose actions are goals the platform executes to
+    completion (a goal reference level, :mod:`bop_core.reference_levels`): the phase is
+    done once it has acted (``automaton.json``: ``termination = "goal"``); a goal the
+    platform cannot reach raises there instead."""
+
+    threshold = 0.5
+
+    def __call__(self, history: np.ndarray) -> float:
+        return 1.0 if len(history) else 0.0
+
+
 class AutomatonStepInfo(BaseModel):
     """What happened at one step, for logging: ``event`` is ``running`` (no termination
     evaluated yet or below threshold), ``advanced`` (moved to the next phase), ``done``
@@ -111,7 +123,7 @@ class PhaseManifest(BaseModel):
     directory: str
     max_steps: int = Field(ge=1)
     threshold: float = Field(gt=0.0, le=1.0)
-    termination: Literal["predictor", "policy"]
+    termination: Literal["predictor", "policy", "goal"]
 
 
 class AutomatonManifest(BaseModel):
@@ -281,19 +293,21 @@ class SkillAutomaton:
                                   f"holds a {type(phase.policy).__name__}; only "
                                   "DiffusionSubPolicy phases are saved here")
             if phase.termination is not None and \
-                    not isinstance(phase.termination, TerminationPredictor):
+                    not isinstance(phase.termination, TerminationPredictor | GoalExecuted):
                 raise PolicyError(f"SkillAutomaton.save: phase {j} termination is a "
                                   f"{type(phase.termination).__name__}; only "
-                                  "TerminationPredictor (or None) can be saved")
+                                  "TerminationPredictor, GoalExecuted (or None) can be "
+                                  "saved")
             entries.append(PhaseManifest(
                 name=phase.name, directory=f"phase_{j:02d}", max_steps=phase.max_steps,
                 threshold=phase.resolved_threshold(),
-                termination="predictor" if phase.termination is not None else "policy"))
+                termination="goal" if isinstance(phase.termination, GoalExecuted) else
+                "predictor" if phase.termination is not None else "policy"))
         directory = Path(directory)
         with atomic_directory(directory) as tmp:
             for phase, entry in zip(self.phases, entries, strict=True):
                 phase.policy.save(tmp / entry.directory / "policy")  # type: ignore[attr-defined]
-                if phase.termination is not None:
+                if isinstance(phase.termination, TerminationPredictor):
                     phase.termination.save(  # type: ignore[attr-defined]
                         tmp / entry.directory / "termination")
             write_json(tmp / MANIFEST_FILE, AutomatonManifest(phases=entries))
@@ -324,7 +338,8 @@ class SkillAutomaton:
             termination = (TerminationPredictor.load(directory / sub / "termination",
                                                      expected_layout=expected_layout,
                                                      device=device)
-                           if entry.termination == "predictor" else None)
+                           if entry.termination == "predictor" else
+                           GoalExecuted() if entry.termination == "goal" else None)
             phases.append(SkillPhase(policy=policy, termination=termination,
                                      threshold=entry.threshold, max_steps=entry.max_steps,
                                      name=entry.name))

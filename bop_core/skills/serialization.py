@@ -43,8 +43,9 @@ SAVED_MARKERS = ("config.json", "automaton.json")
 
 
 def layout_as_dict(layout: Mapping[str, Any] | BaseModel | None) -> dict[str, Any]:
-    """The observation layout as a plain JSON-able dict (pydantic records are dumped;
-    an unset action anchor is left out, so layouts saved before anchors existed match).
+    """The observation layout as a plain JSON-able dict (pydantic records are dumped; the
+    fields :func:`~bop_core.oracle.canonical_layout_data` leaves out at their defaults are
+    left out, so layouts saved before those fields existed match).
 
     Raises :class:`PolicyError` when the layout holds something JSON cannot represent.
     """
@@ -54,10 +55,9 @@ def layout_as_dict(layout: Mapping[str, Any] | BaseModel | None) -> dict[str, An
         data: Any = layout.model_dump(mode="json")
     else:
         data = dict(layout)
-    if "action_anchor" in data and data["action_anchor"] is None:
-        from bop_core.oracle import ANCHOR_FIELDS
+    from bop_core.oracle import canonical_layout_data
 
-        data = {k: v for k, v in data.items() if k not in ANCHOR_FIELDS}
+    data = canonical_layout_data(data)
     try:
         json.dumps(data, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:

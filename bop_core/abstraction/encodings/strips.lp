@@ -13,10 +13,13 @@
 %   cand(I,O)        candidate objects 1..max_objects of graph I
 %   pslot(P)         predicate slots 1..max_predicates
 %   max_pred_arity(A). max_action_arity(K).
-%   fixed_* facts pin a model for verification (fixed_model.).
+%   fixed_* facts pin a model for verification (fixed_model.lp).
 
 #const del_in_pre = 1.
 #defined drop/4. #defined soft/0. #defined fixobj/2. #defined complete/2.
+% fmode (fixed_model.lp): the lifted model is given as facts; the choices below are off,
+% so the grounder evaluates schemas, groundings and effects and only valuations remain.
+#defined fmode/0.
 
 % ---------------------------------------------------------------- objects
 { obj(I,O) } :- cand(I,O).
@@ -26,24 +29,30 @@ obj(I,O) :- cand(I,O), fixobj(I,N), O <= N.        % exact object count when giv
 :- inst(I), not obj(I,1).
 
 % ---------------------------------------------------------------- predicates
-{ pred(P) } :- pslot(P).
+{ pred(P) } :- pslot(P), not fmode.
 :- pred(P), pslot(P-1), not pred(P-1).             % used slots are a prefix
-1 { parity(P,A) : A = 0..Amax } 1 :- pred(P), max_pred_arity(Amax).
+1 { parity(P,A) : A = 0..Amax } 1 :- pred(P), max_pred_arity(Amax), not fmode.
 :- parity(P,A), parity(P-1,B), A < B.              % arity non-decreasing over slots
 % Predicate symmetry: slots of one arity are interchangeable, so among them only models
 % whose predicates are numbered in order of first use are kept. First use: the smallest
 % schema position 16*L + 4*X + Y of a precondition or add effect mentioning the predicate
 % (every used predicate has one: inschema/1 below). Sorting a model's same-arity
-% predicates by it gives such a model, so no model is lost.
+% predicates by it gives such a model, so no model is lost. (A given model, fmode, keeps
+% its numbering.)
 puse(P,16*L+4*X+Y) :- pre(L,P,X,Y).
 puse(P,16*L+4*X+Y) :- add(L,P,X,Y).
 pfirst(P,F) :- pred(P), F = #min { U : puse(P,U) }, F < #sup.
-:- parity(P,A), parity(P-1,A), pfirst(P,F), pfirst(P-1,G), G > F.
+:- parity(P,A), parity(P-1,A), pfirst(P,F), pfirst(P-1,G), G > F, not fmode.
 
 % ---------------------------------------------------------------- actions
-1 { aarity(L,K) : K = 0..Kmax } 1 :- label(L), max_action_arity(Kmax).
+% label_arity(L,K): label L's own bound (the per-label arity tiers), else max_action_arity
+#defined label_arity/2.
+lbounded(L) :- label_arity(L,_).
+amax(L,K) :- label_arity(L,K).
+amax(L,K) :- label(L), max_action_arity(K), not lbounded(L).
+1 { aarity(L,K) : K = 0..Kmax } 1 :- amax(L,Kmax), not fmode.
 par(L,X) :- aarity(L,K), X = 1..K.
-{ neq(L,X,Y) } :- par(L,X), par(L,Y), X < Y.
+{ neq(L,X,Y) } :- par(L,X), par(L,Y), X < Y, not fmode.
 
 % schema atoms: predicate P over parameters (X,Y); 0 = no argument
 satom(L,P,0,0) :- label(L), parity(P,0).
@@ -51,7 +60,7 @@ satom(L,P,X,0) :- par(L,X), parity(P,1).
 % binary atoms over two distinct parameters: p(X,X) would be a unary predicate in disguise
 satom(L,P,X,Y) :- par(L,X), par(L,Y), X != Y, parity(P,2).
 
-{ pre(L,P,X,Y) ; add(L,P,X,Y) ; del(L,P,X,Y) } :- satom(L,P,X,Y).
+{ pre(L,P,X,Y) ; add(L,P,X,Y) ; del(L,P,X,Y) } :- satom(L,P,X,Y), not fmode.
 :- add(L,P,X,Y), pre(L,P,X,Y).                      % adding a precondition is a no-op
 :- del(L,P,X,Y), not pre(L,P,X,Y), del_in_pre = 1.  % deletes are preconditions
 :- add(L,P,X,Y), del(L,P,X,Y).

@@ -42,7 +42,9 @@ from bop_core.data.demonstration import Demonstration
 from bop_core.errors import ControlError, PlatformError
 from bop_core.geometry import Pose
 from bop_forklift_adapt.control.prior import ForkliftControlPrior
+from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 from bop_forklift_adapt.demonstrations import SkillRecorder, pallet_channel
+from bop_forklift_adapt.navigation.goal_prior import execute_goal
 from bop_forklift_adapt.navigation.navigator import navigate
 from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
 from bop_forklift_adapt.platform import StateThresholds, nearest_place
@@ -290,10 +292,10 @@ def _manipulation_targets(demo: Demonstration, source_entity: str, target_entity
 
 
 #: Phases of the classical controller by how a projection re-executes them.
-NAVIGATION_PHASES = ("approach", "retry")
+NAVIGATION_PHASES = ("approach", "approach_goal", "retry")
 LINE_PHASES = {"align": "approach_speed", "place": "approach_speed", "insert": "insert_speed",
                "retract": "retreat_speed", "back_off": "retreat_speed"}
-FORK_PHASES = ("lift", "lower")
+FORK_PHASES = ("lift", "lower", "settle")
 
 
 def _phase_spans(demo: Demonstration) -> list[tuple[str, int, int]]:
@@ -308,28 +310,53 @@ def _phase_spans(demo: Demonstration) -> list[tuple[str, int, int]]:
             if end > start]
 
 
+def _goal_spans(demo: Demonstration, spans: list[tuple[str, int, int]]) -> set[int]:
+    """Indices of the spans recorded at the navigation reference level (a goal)."""
+    from bop_core.reference_levels import level_segments
+
+    segments = level_segments(demo)
+    def level_at(step: int) -> str | None:
+        return [level for first, level in segments if first <= step][-1]
+
+    return {k for k, (_, start, _) in enumerate(spans) if level_at(start) == NAVIGATION_LEVEL}
+
+
 def _execute_phases(sim: ForkliftSimulator, recorder: SkillRecorder, demo: Demonstration,
                     waypoints: list[Pose], tines: list[Pose], lifts: list[float],
-                    spans: list[tuple[str, int, int]], avoid: tuple[str, ...]) -> None:
+                    spans: list[tuple[str, int, int]], avoid: tuple[str, ...],
+                    goal_spans: set[int] = frozenset()) -> None:
     """Re-execute the source's phases on ``sim`` toward the projected phase ends: the
     fork tip ``waypoints`` (frame ``F``), the same shifted by the side shift (``tines``,
     where the tines really were) and the fork heights ``lifts`` (m). Navigation phases run
     :func:`~bop_forklift_adapt.navigation.navigator.navigate` to the fork-tip waypoint
     (pallet ``avoid`` is an obstacle unless no path exists otherwise), line phases the
     prior's line drive along the tines' line (the side shift follows it, as in eq. 11),
-    fork phases move the lift alone."""
+    fork phases move the lift alone. The spans in ``goal_spans`` were one navigation goal:
+    their waypoint is the projected goal, executed and recorded as a goal
+    (:func:`~bop_forklift_adapt.navigation.goal_prior.execute_goal`)."""
     from bop_forklift_adapt.control.classical import ClassicalParams
     from bop_forklift_adapt.control.line_drive import drive_line, settle_lift
 
     operator = ClassicalParams(**demo.metadata.get("operator", {}))
     period = sim.config.control_period
-    for (phase, _, _), goal, line, lift in zip(spans, waypoints, tines, lifts, strict=True):
+    for k, ((phase, _, _), goal, line, lift) in enumerate(zip(spans, waypoints, tines, lifts,
+                                                               strict=True)):
         def apply(reference: np.ndarray, phase: str = phase) -> None:
             sim.step(reference)
             recorder.record(reference, phase)
 
         tip = planar_of_matrix(goal.as_matrix())
-        if phase in LINE_PHASES:
+        if k in goal_spans:
+            def record_goal(_reference: np.ndarray, tip: Planar = tip, lift: float = lift,
+                            phase: str = phase) -> None:
+                recorder.record_goal(tip, lift, phase)
+
+            try:
+                execute_goal(sim, sim.fork_tip()[:3], tip, lift, on_period=record_goal)
+            except ControlError:
+                execute_goal(sim, sim.fork_tip()[:3], tip, lift, ignore=avoid,
+                             on_period=record_goal)
+        elif phase in LINE_PHASES:
             settle_lift(lambda: sim.truth().forks.lift, apply, lift)
             drive_line(sim.fork_tip, lambda: sim.truth().vehicle.gamma,
                        lambda: sim.truth().vehicle.speed, apply,
@@ -373,6 +400,11 @@ def project_manipulation(demo: Demonstration, source_entity: str, target_entity:
     indices = [0] + [end for _, _, end in spans]
     tips = [_row(demo, "fork_tip", i) for i in indices]
     shifts = [float(_row(demo, "forks", i)[0]) for i in indices]
+    goal_spans = _goal_spans(demo, spans)
+    for k in goal_spans:  # a goal span ends at its goal, not where the tip happened to stop
+        start, end = spans[k][1], spans[k][2]
+        goal = compose(tuple(_row(demo, "fork_tip", start)[:3]), tuple(demo.actions[start][:3]))
+        tips[k + 1] = np.array([*goal, _row(demo, "fork_tip", end)[3]])
     skeleton = [pose_of_planar((t[0], t[1], t[2]), t[3]) for t in tips]
     shifted = [pose_of_planar(compose((t[0], t[1], t[2]), (0.0, shift, 0.0)), t[3])
                for t, shift in zip(tips, shifts, strict=True)]
@@ -386,7 +418,7 @@ def project_manipulation(demo: Demonstration, source_entity: str, target_entity:
     known = set(NAVIGATION_PHASES) | set(LINE_PHASES) | set(FORK_PHASES)
     if all(phase in known for phase, _, _ in spans):
         _execute_phases(sim, recorder, demo, waypoints[1:], tines[1:], lifts[1:], spans,
-                        (pallet,) if skill == "load_pallet" else ())
+                        (pallet,) if skill == "load_pallet" else (), goal_spans)
     else:
         planner_sim = ForkliftSimulator(scene, cfg)
         planner_sim.reset(seed=0, start=start)

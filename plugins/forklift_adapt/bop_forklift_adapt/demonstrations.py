@@ -127,7 +127,7 @@ class SkillRecorder:
         self.channels: dict[str, list[np.ndarray]] = {}
         self.matrices: dict[str, list[np.ndarray]] = {}
         self.phases: list[tuple[str, int]] = []
-        self.reference_level: str | None = None
+        self.levels: list[str | None] = []
         self._places = {name: pose_row(m) for name, m in place_matrices(simulator.scene).items()}
         self._images: list[np.ndarray] = [simulator.snapshot()]
         self._pending = self._capture()
@@ -151,8 +151,11 @@ class SkillRecorder:
             matrices[pose_channel(body.id)] = pose.copy()
         return values, matrices
 
-    def record(self, reference: np.ndarray, phase: str = "") -> None:
-        """One applied control period: ``reference`` (5,) and the phase it belonged to."""
+    def record(self, reference: np.ndarray, phase: str = "", level: str | None = None
+               ) -> None:
+        """One applied control period: ``reference`` (5,), the phase it belonged to and
+        its reference level (``None``: the per-period control reference)."""
+        self.levels.append(level)
         if not self.phases or self.phases[-1][0] != phase:
             self.phases.append((phase, len(self.actions)))
         self.times.append(self.sim.time - self.sim.config.control_period)
@@ -166,21 +169,34 @@ class SkillRecorder:
         if len(self.actions) % self.frame_every == 0:
             self._images.append(self.sim.snapshot())
 
-    def navigation_recorder(self, goal_tip: Planar, lift: float
-                            ) -> Callable[[np.ndarray], None]:
-        """``on_period`` callback of a navigation to fork-tip goal ``goal_tip`` (world
-        ``(x, y, theta)``) with the forks at ``lift`` (m): every period is recorded at the
-        navigation reference level (:data:`~bop_forklift_adapt.control.reference.
-        NAVIGATION_LEVEL`), the goal in the fork-tip frame at the period start."""
-        self.reference_level = NAVIGATION_LEVEL
+    def record_goal(self, goal_tip: Planar, lift: float, phase: str) -> None:
+        """One applied period of a navigation to fork-tip goal ``goal_tip`` (world ``(x,
+        y, theta)``) with the forks at ``lift`` (m), recorded at the navigation reference
+        level (:data:`~bop_forklift_adapt.control.reference.NAVIGATION_LEVEL`): the goal in
+        the fork-tip frame at the period start."""
+        values = self._pending[0]
+        tip, forks = values["fork_tip"], values["forks"]
+        goal = (*goal_tip, float(tip[3]) + lift - float(forks[1]))
+        self.record(reference_between(tuple(float(v) for v in tip), goal), phase,
+                    NAVIGATION_LEVEL)
 
+    def navigation_recorder(self, goal_tip: Planar, lift: float, phase: str = "navigate"
+                            ) -> Callable[[np.ndarray], None]:
+        """``on_period`` callback recording a navigation to ``goal_tip`` with the forks at
+        ``lift`` at the navigation level (:meth:`record_goal`)."""
         def record(_period_reference: np.ndarray) -> None:
-            values = self._pending[0]
-            tip, forks = values["fork_tip"], values["forks"]
-            goal = (*goal_tip, float(tip[3]) + lift - float(forks[1]))
-            self.record(reference_between(tuple(float(v) for v in tip), goal), "navigate")
+            self.record_goal(goal_tip, lift, phase)
 
         return record
+
+    def _level_metadata(self) -> dict:
+        """``reference_level`` when every period is at one named level,
+        ``reference_levels`` segments when the level changes, nothing otherwise."""
+        segments = [[k, level] for k, level in enumerate(self.levels)
+                    if k == 0 or level != self.levels[k - 1]]
+        if len(segments) > 1:
+            return {"reference_levels": segments}
+        return {"reference_level": segments[0][1]} if segments and segments[0][1] else {}
 
     def observations(self) -> dict[str, np.ndarray]:
         """The recorded channels as arrays (module docstring)."""
@@ -212,10 +228,9 @@ class SkillRecorder:
         end = Snapshot(image=self._images[-1], time=float(times[-1]),
                        ground_truth={"state": symbolic_state(self.sim)},
                        metadata={"truth": self.sim.describe()})
-        level = {"reference_level": self.reference_level} if self.reference_level else {}
-        actions_frame = ("navigation goal: the goal fork tip in the fork-tip frame F at the "
-                         "period start" if self.reference_level else
-                         "fork-tip frame F at the period start")
+        level = self._level_metadata()
+        actions_frame = "fork-tip frame F at the period start" + (
+            " (at the navigation level: the goal fork tip in F)" if level else "")
         meta = {"action_names": list(REFERENCE_NAMES), "units": list(REFERENCE_UNITS),
                 "platform": "forklift-adapt", **level,
                 "frames": {"actions": actions_frame,
@@ -260,6 +275,12 @@ class OperatorVariability(BaseModel):
     #: The operator lines up with the line drive instead of re-planning the approach when
     #: already this close (lateral m, heading rad, along m; ClassicalParams).
     skip_approach_within: tuple[float, float, float] = (0.25, math.radians(8.0), 0.6)
+    #: Record the load's approach as one navigation goal (phase ``approach_goal`` at the
+    #: navigation reference level; the learned load then starts with a goal phase that
+    #: the navigation module executes). Off by default: on the 10-demonstration cycle it
+    #: scored lower (10 trials: 0 % strong / 30 % soft against 10 % / 40 % without): the
+    #: line drive after a learned goal still drove into the pallet face.
+    approach_as_goal: bool = False
 
 
 def operator_params(rng: np.random.Generator, variability: OperatorVariability
@@ -450,7 +471,10 @@ def record_episode(sim: ForkliftSimulator, rng: np.random.Generator, episode: in
             "place": pallet_place, "entities": [pallet_id, pallet_place],
             "operator": params.model_dump()}
     controller.record = recorder.record
+    if v.approach_as_goal:  # the approach: a navigation goal
+        controller.record_goal = recorder.record_goal
     run = controller.load(pallet_id)
+    controller.record_goal = None
     if not run.outcome.done:
         raise ControlError(f"episode {episode}: load of {pallet_id} failed: "
                            f"{'; '.join(run.outcome.reasons)}")

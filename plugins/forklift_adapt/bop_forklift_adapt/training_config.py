@@ -35,9 +35,17 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
 - **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
   lateral and heading offsets only: an along-track offset would teach to drive back to
   where the demonstration was at that time);
-- **one phase** for load and navigate, two for unload (place | lower + retract): on the
-  trimmed load the change points still split inside the line drive in a third of the
-  demonstrations, so more load phases would train termination on inconsistent events;
+- **one phase** per default-level part: navigate, load (after its goal phase when the
+  operator records the approach as a navigation goal,
+  ``OperatorVariability.approach_as_goal``, off by default), two for unload (place |
+  lower + retract): on the load the change points still split inside the line drive in
+  a third of the demonstrations, so more load phases would train termination on
+  inconsistent events;
+- **one anchor per skill** (``AnchoredActions.per_phase`` off): anchoring the unload's
+  retract to the pallet it has set down pushed pallets 14-45 cm sideways in 15 of 20
+  trials (absolute lateral targets in the pallet's frame); with the skill-wide anchor
+  the retract still turns the pallet it no longer holds back to the place's heading
+  (8-16 cm pushes), the main strong failure left;
 - **sizes**: diffusion 3000 steps and the small termination predictor keep the training of
   all phases near 3 minutes on a shared 2-core CPU; inference on one thread
   (``inference_threads``) keeps a control period near 5 ms.
@@ -58,7 +66,10 @@ from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 #: retract.
 FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
 #: Recorded phases of the operator's controller that re-plan the approach with the
-#: navigation module (``Demonstration.metadata["phases"]``); skills are learned after them.
+#: navigation module per period (``Demonstration.metadata["phases"]``); skills are learned
+#: after them. With the approach recorded as a navigation goal (``approach_goal``, see
+#: ``OperatorVariability.approach_as_goal``) train with ``trim_leading_phases=
+#: ("approach",)``: trimming a load's ``retry`` would also cut the goal phase before it.
 TRIMMED_PHASES = ("approach", "retry")
 #: Smallest half range (m, or unitless for rotation entries) of the observation
 #: normalization: dims that barely vary in the demonstrations stay small inputs.

@@ -276,16 +276,17 @@ def replayed_base_skill(adaptation: TruckAdaptation) -> ComplementarySkill:
         (adaptation.skill_dir / "segmentation.json").read_text(encoding="utf-8"))
     demo = adaptation.demonstration
     bounds = [0, *segmentation.segmentations[0].breakpoints, len(demo.actions)]
+    spans = list(zip(bounds[:-1], bounds[1:], strict=True))
     if skill.base_layout.action_anchor is None:
-        actions = reduce_action(skill.base_layout, demo.actions)
-    else:  # the base acts in its anchor's frame: replay the demonstration's targets there
+        actions = [reduce_action(skill.base_layout, demo.actions)] * len(spans)
+    else:  # the base acts in its (phase's) anchor frame: replay the demonstration's targets
         from bop_core.training import TrainingConfig, policy_actions
 
-        actions = policy_actions(demo, demo.actions, skill.base_layout,
-                                 adaptation.binding or {}, TrainingConfig())
-    phases = [SkillPhase(policy=_PhaseReplay(actions[a:b]), max_steps=3 * (b - a) + 60,
-                         name=f"replay_{j}")
-              for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))]
+        actions = [policy_actions(demo, demo.actions, skill.base_layout.for_phase(j),
+                                  adaptation.binding or {}, TrainingConfig())
+                   for j in range(len(spans))]
+    phases = [SkillPhase(policy=_PhaseReplay(actions[j][a:b]), max_steps=3 * (b - a) + 60,
+                         name=f"replay_{j}") for j, (a, b) in enumerate(spans)]
     return ComplementarySkill(SkillAutomaton(phases), skill.residual, skill.base_layout,
                               skill.residual_layout, skill.layout, skill.spec)
 

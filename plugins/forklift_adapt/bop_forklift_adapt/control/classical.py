@@ -18,6 +18,13 @@ exceeds ``insert_tolerance`` back off and retry -> ``insert`` to ``insertion`` m
 vehicle's own heading through the shifted tines (not the estimated pallet axis, so the
 tines slide out the way they went in).
 
+With ``record_goal`` (the operator model of the demonstrations, when
+``OperatorVariability.approach_as_goal`` is on) the load's first approach is one goal for
+the navigation module instead, phase ``approach_goal``
+(:meth:`ClassicalLoadUnloadController._approach_goal`: held when already within
+``skip_approach_within``, else Hybrid A* with the straight run-in), recorded at the
+navigation reference level, so the learned load starts with the same goal-level phase.
+
 Unload: ``approach`` to the pre-drop pose (the carried pallet ``standoff`` in front of the
 target, lifted above the target support) -> ``place`` along the target line until the
 pallet is over it -> ``lower`` to pocket height (the pallet is set down on the way) ->
@@ -47,6 +54,7 @@ from bop_core.errors import ControlError
 from bop_forklift_adapt.control.gnss_odometry import GnssAidedOdometry
 from bop_forklift_adapt.control.line_drive import drive_line, settle_lift
 from bop_forklift_adapt.control.pallet_filter import PalletPoseFilter
+from bop_forklift_adapt.navigation.goal_prior import execute_goal
 from bop_forklift_adapt.navigation.navigator import navigate
 from bop_forklift_adapt.sim.actuators import ForkState, fork_tip_pose, vehicle_pose_for_tip
 from bop_forklift_adapt.sim.planar import Planar, compose, relative
@@ -94,10 +102,12 @@ class ClassicalLoadUnloadController:
     """Loads and unloads pallets on a :class:`ForkliftSimulator` (module docstring)."""
 
     def __init__(self, simulator: ForkliftSimulator, params: ClassicalParams | None = None,
-                 record: Callable[[np.ndarray, str], None] | None = None):
+                 record: Callable[[np.ndarray, str], None] | None = None,
+                 record_goal: Callable[[Planar, float, str], None] | None = None):
         self.sim = simulator
         self.params = params or ClassicalParams()
         self.record = record
+        self.record_goal = record_goal
         self._references: list[np.ndarray] = []
         self._phases: list[tuple[str, int]] = []
         self._phase = ""
@@ -154,6 +164,28 @@ class ClassicalLoadUnloadController:
                      pose_source=self._state, on_period=self._log_external)
         self._settle_lift(lift)
 
+    def _approach_goal(self, tip_goal: Planar, lift: float, ignore: tuple[str, ...],
+                       fallback_ignore: tuple[str, ...] = ()) -> None:
+        """The approach as one goal for the navigation module
+        (:func:`~bop_forklift_adapt.navigation.goal_prior.execute_goal`: held when the tip
+        already stands within ``skip_approach_within``, else Hybrid A* with the run-in),
+        every period reported to ``record_goal`` (the navigation reference level)."""
+        def on_period(reference: np.ndarray) -> None:
+            self._references.append(np.asarray(reference, dtype=float))
+            if self.record_goal is not None:
+                self.record_goal(tip_goal, lift, self._phase)
+
+        within = self.params.skip_approach_within
+        try:
+            execute_goal(self.sim, self._tip()[:3], tip_goal, lift, ignore=ignore,
+                         within=within, on_period=on_period, pose_source=self._state)
+        except ControlError:
+            if not fallback_ignore:
+                raise
+            execute_goal(self.sim, self._tip()[:3], tip_goal, lift,
+                         ignore=ignore + fallback_ignore, within=within, on_period=on_period,
+                         pose_source=self._state)
+
     def _log_external(self, reference: np.ndarray) -> None:
         self._references.append(np.asarray(reference, dtype=float))
         if self.record is not None:
@@ -209,7 +241,13 @@ class ClassicalLoadUnloadController:
 
         for attempt in range(p.retries + 1):
             line = pallet_line()
-            if attempt == 0 and self._near_approach(line):
+            if attempt == 0 and self.record_goal is not None:
+                self._begin("approach_goal")
+                self._approach_goal(compose(line, (-p.standoff, 0.0, 0.0)), entry, (),
+                                    fallback_ignore=(pallet_id,))
+                self._begin("settle")
+                self._settle_lift(entry)
+            elif attempt == 0 and self._near_approach(line):
                 self._begin("settle")
                 self._settle_lift(entry)
             else:
