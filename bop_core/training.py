@@ -397,6 +397,18 @@ def reference_level(operator: str, demos: Sequence[Demonstration]) -> str | None
     return distinct[0] if distinct else None
 
 
+def _entity_stacks(layout: ObservationLayout, demos: Sequence[Demonstration],
+                   bindings: Sequence[DemonstrationBinding], config: TrainingConfig
+                   ) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """Per demonstration, the end effector's world poses ``(T, 4, 4)`` and every layout
+    entity's (by parameter name)."""
+    stacks = []
+    for demo, b in zip(demos, bindings, strict=True):
+        ee, poses = demonstration_poses(demo, layout, b.binding, config)
+        stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
+    return stacks
+
+
 def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
                   bindings: Sequence[DemonstrationBinding], config: TrainingConfig
                   ) -> ObservationLayout:
@@ -414,10 +426,7 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
     )
 
     check_pose_dims(layout.operator, layout.active_action_dims, anchored.pose_dims)
-    stacks = []
-    for demo, b in zip(demos, bindings, strict=True):
-        ee, poses = demonstration_poses(demo, layout, b.binding, config)
-        stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
+    stacks = _entity_stacks(layout, demos, bindings, config)
     anchor = choose_anchor(layout.operator, layout.entities, stacks, anchored)
     update: dict[str, Any] = {"action_anchor": anchor,
                               "anchor_pose_dims": tuple(anchored.pose_dims),
@@ -457,10 +466,7 @@ def anchor_phases(layout: ObservationLayout, demos: Sequence[Demonstration],
     if layout.action_anchor is not None and anchored.per_phase and count > 1:
         from bop_core.skills.anchored import choose_phase_anchors
 
-        stacks = []
-        for demo, b in zip(demos, bindings, strict=True):
-            ee, poses = demonstration_poses(demo, layout, b.binding, config)
-            stacks.append((ee, {e: poses[b.binding.get(e, e)] for e in layout.entities}))
+        stacks = _entity_stacks(layout, demos, bindings, config)
         phases = choose_phase_anchors(layout, stacks, [seg.phases() for seg in segmentations],
                                       anchored, [np.asarray(d.actions) for d in demos])
     anchored_layout = layout.action_anchor is not None

@@ -284,7 +284,6 @@ class ForkliftPlatform:
         if self.perception is not self.pallet_perception and \
                 callable(getattr(self.perception, "reset", None)):
             self.perception.reset()
-        self.navigation_prior.reset()
         self._ready = True
         self._stopped = False
 
@@ -337,7 +336,6 @@ class ForkliftPlatform:
         if self._stopped:
             raise PlatformError("ForkliftPlatform.apply() after stop(); reset() to continue")
         if level is None:
-            self.navigation_prior.reset()
             self.control_prior.track(np.asarray(action, dtype=float))
             self._update_map()
             return

@@ -89,9 +89,6 @@ class NavigationGoalPrior:
         self.within = within
         self.drives = 0
 
-    def reset(self) -> None:
-        """Nothing is remembered between goals; kept for the platform's reset."""
-
     def apply(self, reference: np.ndarray, tip: Planar,
               on_period: Callable[[np.ndarray], None] | None = None) -> None:
         """Execute the goal ``reference`` (5,) given relative to the fork tip ``tip``
