@@ -424,11 +424,12 @@ class Executor:
                     f"dims but platform {getattr(self.platform, 'name', '?')!r} takes "
                     f"{len(self.limits[0])}")
             offered = tuple(getattr(self.platform, "reference_levels", ()) or ())
-            for level in _layout_levels(skill.layout) - {None} - set(offered):
+            unknown = sorted(_layout_levels(skill.layout) - {None} - set(offered))
+            if unknown:
                 raise OracleError(
-                    f"operator {name!r}: the skill's actions are at reference level {level!r} "
-                    f"but platform {getattr(self.platform, 'name', '?')!r} offers "
-                    f"{list(offered) or 'only its default control reference'}")
+                    f"operator {name!r}: the skill's actions are at reference level "
+                    f"{unknown[0]!r} but platform {getattr(self.platform, 'name', '?')!r} "
+                    f"offers {list(offered) or 'only its default control reference'}")
             for method in ("reset", "select_action", "termination"):
                 if not callable(getattr(skill.policy, method, None)):
                     raise PolicyError(f"operator {name!r}: the policy has no {method}(); it "
@@ -690,7 +691,7 @@ class Executor:
             phase_name = getattr(policy, "phase_name", None)
             try:
                 reduced = np.asarray(policy.select_action(obs), dtype=float)
-                view = layout.for_phase(phase if layout.phase_anchors else None)
+                view = layout.for_phase(phase)
                 if view.action_anchor is None:
                     full = expand_action(view, reduced)
                 else:
