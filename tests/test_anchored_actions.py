@@ -191,30 +191,46 @@ def test_goal_level_layout_anchors_the_absolute_goal():
         ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_x_absolute": True})
 
 
+def _unload(lateral: float, retract_offset: float):
+    """An unload: a line drive carrying the pallet onto the place line (from ``lateral`` m
+    off it), then the forks backing straight out ``retract_offset`` m off the place line."""
+    place = planar(6.0, 0.0, 0.0)
+    ees, pallet, actions = [], [], []
+    y = lateral
+    for k in range(40):  # phase 0: aim at a carrot on the place line, carrying the pallet
+        ee = planar(3.0 + 0.05 * k, y, 0.0)
+        carrot = planar(3.05 + 0.05 * k, 0.0, 0.0)
+        ees.append(ee)
+        pallet.append(ee @ planar(1.0, 0.0, 0.0))
+        actions.append([*planar_poses(np.linalg.inv(ee) @ carrot)[0], 0.0])
+        y *= 0.8
+    set_down = planar(6.0, retract_offset, 0.0)  # where the forks left the pallet
+    for k in range(30):  # phase 1: the pallet stays, the forks back out along their line
+        ees.append(planar(4.95 - 0.05 * k, retract_offset, 0.0))
+        pallet.append(set_down)
+        actions.append([-0.05, 0.0, 0.0, 0.0])
+    stacks = {"?p": np.stack(pallet), "?l": np.repeat(place[None], 70, 0)}
+    return (np.stack(ees), stacks), np.array(actions)
+
+
 def test_each_phase_of_an_unload_gets_its_own_anchor():
     from bop_core.skills.anchored import choose_phase_anchors
 
-    place = planar(5.9, 0.0, 0.0)  # nearer the retracted forks than the pallet set down
-    ees, pallet = [], []
-    for k in range(40):  # phase 0: carry the pallet 2 m onto the place
-        ee = planar(3.0 + 0.05 * k, 0.02 * np.sin(k / 5), 0.0)
-        ees.append(ee)
-        pallet.append(ee @ planar(1.0, 0.0, 0.0))
-    set_down = pallet[-1].copy()
-    for k in range(30):  # phase 1: the pallet stays, the forks back out of it
-        ees.append(planar(5.0 - 0.05 * k, 0.02 * np.sin(2.0), 0.0))
-        pallet.append(set_down)
-    demo = (np.stack(ees), {"?p": np.stack(pallet), "?l": np.repeat(place[None], 70, 0)})
+    demos = [_unload(0.2, 0.03), _unload(-0.15, -0.04), _unload(0.1, 0.01)]
     lay = layout().model_copy(update={"operator": "unload", "parameters": ("?p", "?l"),
                                       "entities": ("?p", "?l"), "action_anchor": "?l",
                                       "held_entity": "?p", "fields": (),
                                       "observation_size": 0})
-    phases = choose_phase_anchors(lay, [demo], [[(0, 40), (40, 70)]],
-                                  AnchoredActions(enabled=True))
-    assert [(p.action_anchor, p.held_entity) for p in phases] == [("?l", "?p"), ("?p", None)]
+    ranges = [[(0, 40), (40, 70)]] * 3
+    phases = choose_phase_anchors(lay, [d for d, _ in demos], ranges,
+                                  AnchoredActions(enabled=True), [a for _, a in demos])
+    # placing steers the carried pallet onto the line (absolute: every step aims at y = 0);
+    # the retract holds whatever line the forks are on (relative: no lateral change)
+    assert [(p.action_anchor, p.held_entity, p.anchor_relative_pose) for p in phases] == [
+        ("?l", "?p", False), ("?l", None, True)]
     anchored = lay.model_copy(update={"phase_anchors": tuple(phases)})
-    assert anchored.for_phase(1).action_anchor == "?p" and anchored.for_phase(1).held_entity \
-        is None and anchored.for_phase(0).held_entity == "?p"
+    assert anchored.for_phase(1).held_entity is None and anchored.for_phase(1).\
+        anchor_relative_pose and anchored.for_phase(0).held_entity == "?p"
     assert anchored.fingerprint != lay.fingerprint and lay.for_phase(1) is lay
     with pytest.raises(OracleError, match="no phase 2"):
         anchored.for_phase(2)

@@ -46,12 +46,12 @@ The choice is stored in the layout (``ObservationLayout.action_anchor``) with th
 dims (``anchor_pose_dims``), so the executor decodes what the policy was trained on.
 
 Per phase (``AnchoredActions.per_phase``, :func:`choose_phase_anchors`). The phases of an
-automaton may act on different things: an unload steers the carried pallet onto the
-drop-off, then backs the forks out of the pallet it has set down. Each phase then gets its
-own anchor, held entity and height anchor (``ObservationLayout.phase_anchors``), and a
-phase whose lateral and heading targets are much more constant as *changes* from the
-current pose than as absolute values (a retract holds whatever line it is on) encodes
-them that way (``anchor_relative_pose``). The executor decodes each step with its phase's
+automaton may act differently: an unload steers the carried pallet onto the drop-off,
+then backs the forks out of the pallet it has set down. Each phase then gets its own
+anchor, held entity and height anchor (``ObservationLayout.phase_anchors``), and a phase
+whose lateral and heading targets are much more constant as *changes* from the current
+pose than as absolute values (a retract holds whatever line it is on) encodes them that
+way (``anchor_relative_pose``). The executor decodes each step with its phase's
 entry, and each phase's sub-policy is trained on the demonstrations encoded as it acts.
 """
 
@@ -87,10 +87,8 @@ class AnchoredActions(BaseModel):
     ``goal_levels``: reference levels (``Demonstration.metadata["reference_level"]``)
     whose actions are goals, anchored with the absolute ``x_A`` (module docstring).
     ``per_phase``: each phase of a multi-phase automaton chooses its own anchor, held
-    entity and height anchor (:func:`choose_phase_anchors`). Off by default: on the
-    forklift's unload (its retract anchored to the pallet set down) it pushed pallets
-    further than the skill-wide anchor did (``bop demo forklift``, 20 trials: 5 % strong /
-    10 % soft against 5 % / 40 %).
+    entity, height anchor and absolute or relative pose targets
+    (:func:`choose_phase_anchors`).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -265,14 +263,13 @@ def carried_at_start(ee: np.ndarray, entity: np.ndarray, travel: float) -> bool:
 
 def choose_anchor(operator: str, entities: Sequence[str],
                   demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
-                  config: AnchoredActions, prefer: Sequence[str] = ()) -> str:
+                  config: AnchoredActions) -> str:
     """The anchor entity of ``operator``: ``config.anchors[operator]`` if given, else,
     among the ``entities`` that no demonstration carries at its start, the first the
     skill moves (the object it acts on: a pallet being loaded), else the one nearest the
     end effector where the demonstrations end (median planar distance: a navigation's
-    target rather than its start); before the nearest, the first of ``prefer`` that is
-    free. ``demos`` holds one ``(ee stack, {entity: stack})`` per demonstration. Raises
-    :class:`OracleError` when every entity is carried."""
+    target rather than its start). ``demos`` holds one ``(ee stack, {entity: stack})`` per
+    demonstration. Raises :class:`OracleError` when every entity is carried."""
     if operator in config.anchors:
         anchor = config.anchors[operator]
         if anchor not in entities:
@@ -292,7 +289,7 @@ def choose_anchor(operator: str, entities: Sequence[str],
                                                - stacks[entity][0, :2, 3])
                                 for _, stacks in demos])) > config.carried_tolerance
 
-    acted_on = [e for e in free if moved(e)] + [e for e in prefer if e in free]
+    acted_on = [e for e in free if moved(e)]
     if acted_on:
         return acted_on[0]
 
@@ -340,25 +337,18 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                          phase_ranges: Sequence[Sequence[tuple[int, int]]],
                          config: AnchoredActions,
                          actions: Sequence[np.ndarray] | None = None) -> list:
-    """One :class:`~bop_core.oracle.PhaseAnchor` per phase of ``layout``'s operator: the
-    rules of :func:`choose_anchor` (an override in ``config.anchors`` holds for every
-    phase), the held entity and :func:`choose_height_anchor` applied to each phase's
-    samples ``phase_ranges[d][j] = (start, end)`` of demonstration ``d``. An entity the
-    skill moves somewhere in its demonstrations is preferred as a phase's anchor once it
-    is free: after setting a pallet down, the retract backs out of that pallet's pockets
-    instead of steering the pallet it no longer holds. With the demonstrations' control
+    """One :class:`~bop_core.oracle.PhaseAnchor` per phase of ``layout``'s operator, from
+    each phase's samples ``phase_ranges[d][j] = (start, end)`` of demonstration ``d``: the
+    skill's anchor unless the phase carries it (then the rules of :func:`choose_anchor`;
+    an override in ``config.anchors`` holds for every phase), the entity the phase holds
+    from its start (none once a pallet is set down: the retract no longer steers it) and
+    the height anchor (:func:`choose_height_anchor`). With the demonstrations' control
     references ``actions``, a phase whose lateral and heading targets are at least twice as
-    constant as changes from the current pose (a retract holds its line whatever the
-    line is) gets ``anchor_relative_pose``."""
+    constant as changes from the current pose than as absolute values (a retract holds
+    whatever line it is on) gets ``anchor_relative_pose``."""
     from bop_core.oracle import PhaseAnchor
 
     operator, entities = layout.operator, layout.entities
-    # a phase keeps the skill's height anchor (chosen over the whole skill: a place, whose
-    # height is known exactly) while it stays put in that phase; a pallet that merely
-    # rests during a short phase would carry the map's height error into the fork height
-    skill_moved = [e for e in entities
-                   if float(np.median([np.linalg.norm(stacks[e][-1, :2, 3] - stacks[e][0, :2, 3])
-                                       for _, stacks in demos])) > config.carried_tolerance]
     counts = {len(r) for r in phase_ranges}
     if len(counts) != 1:
         raise OracleError(f"operator {operator!r}: its demonstrations have different phase "
@@ -367,13 +357,20 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
     for j in range(counts.pop()):
         parts = [(ee[r[j][0]:r[j][1]], {e: s[r[j][0]:r[j][1]] for e, s in stacks.items()})
                  for (ee, stacks), r in zip(demos, phase_ranges, strict=True)]
-        anchor = config.anchors.get(operator) or choose_anchor(operator, entities, parts, config,
-                                                               prefer=skill_moved)
+        # the skill's own anchor while the phase does not carry it (the frame the whole
+        # skill is about: an unload's drop-off), else the rules of choose_anchor
+        free = not any(carried_at_start(ee, stacks[layout.action_anchor],
+                                        config.carried_travel) for ee, stacks in parts)
+        anchor = config.anchors.get(operator) or (
+            layout.action_anchor if free else choose_anchor(operator, entities, parts, config))
         held = [e for e in entities if e != anchor and config.steer_held and
                 all(carried_at_start(ee, stacks[e], config.carried_travel)
                     for ee, stacks in parts)]
         height = None
-        if layout.anchor_height_dim is not None:  # the skill's own height anchor, if still
+        if layout.anchor_height_dim is not None:
+            # the skill's height anchor (a place, whose height is known exactly) while it
+            # stays put in the phase: a pallet resting during a short phase would bring
+            # the map's height error into the fork height
             preferred = layout.height_anchor or anchor
             height = choose_height_anchor(operator, entities, parts, preferred,
                                           config.carried_tolerance)

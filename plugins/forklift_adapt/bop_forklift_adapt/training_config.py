@@ -41,11 +41,14 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   lower + retract): on the load the change points still split inside the line drive in
   a third of the demonstrations, so more load phases would train termination on
   inconsistent events;
-- **one anchor per skill** (``AnchoredActions.per_phase`` off): anchoring the unload's
-  retract to the pallet it has set down pushed pallets 14-45 cm sideways in 15 of 20
-  trials (absolute lateral targets in the pallet's frame); with the skill-wide anchor
-  the retract still turns the pallet it no longer holds back to the place's heading
-  (8-16 cm pushes), the main strong failure left;
+- **per-phase anchors** (``AnchoredActions.per_phase``): the unload's place phase steers
+  the carried pallet onto the drop-off; its lower + retract phase no longer steers the
+  pallet it has set down (still in the drop-off's frame). Steering the set-down pallet,
+  the retract turned it back to the place's heading and pushed it 8-16 cm sideways;
+  anchored to the pallet itself, 14-45 cm. On the 10-demonstration run (10 trials): 0 %
+  strong / 50 % soft before, 10 % / 80 % with it; forcing the retract's lateral and
+  heading targets relative (``anchor_relative_pose``) gave 20 % / 80 %, but the data rule
+  does not pick it there (spreads 4.1 cm / 1.0 deg relative against 5.1 cm / 0.65 deg);
 - **sizes**: diffusion 3000 steps and the small termination predictor keep the training of
   all phases near 3 minutes on a shared 2-core CPU; inference on one thread
   (``inference_threads``) keeps a control period near 5 ms.
@@ -111,7 +114,7 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
-                                         goal_levels=(NAVIGATION_LEVEL,)))
+                                         goal_levels=(NAVIGATION_LEVEL,), per_phase=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},
