@@ -52,16 +52,26 @@ def test_labels_without_edges_pull_a_verification_graph_into_learning():
     assert pending == [small, large] and "MOVE" in tried[0]
 
 
+def _solve(name: str, bounds: tuple[int, int, int], objects: tuple[int, int], *,
+           threads: int, limit: float, optimize: float):
+    """The graph ``name`` of ../shared/graphs and one solve of the STRIPS encoding on it
+    with ``bounds`` (predicates, predicate arity, action arity) and an object range: up to
+    ``limit`` s to a first model, then ``optimize`` s of optimisation."""
+    graph = read_graph(GRAPHS / name)
+    labels = sorted(graph.labels)
+    ids = {lab: k for k, lab in enumerate(labels, start=1)}
+    programs = bound_facts(labels, *bounds) + graph_facts(GraphFacts(graph, 1, None, objects),
+                                                          ids)
+    out = GroundedProgram(programs, [encoding_path("strips.lp")], threads=threads).solve(
+        labels, limit, optimize, name.split("_")[0])
+    return graph, out
+
+
 def test_grid_model_with_two_predicates_is_found_and_verified():
     # the 3x4 grid has a 2-predicate model over 6 or 7 objects (at/1 over rows and
     # columns, static adjacency); with one grounding per edge it is found in seconds
-    graph = read_graph(GRAPHS / "grid1ops_3x4.lp")
-    labels = sorted(graph.labels)
-    ids = {lab: k for k, lab in enumerate(labels, start=1)}
-    programs = bound_facts(labels, 2, 2, 2) + graph_facts(GraphFacts(graph, 1, None, (1, 7)),
-                                                          ids)
-    out = GroundedProgram(programs, [encoding_path("strips.lp")], threads=1).solve(
-        labels, 20.0, 1.0, "grid")
+    graph, out = _solve("grid1ops_3x4.lp", (2, 2, 2), (1, 7), threads=1, limit=20.0,
+                        optimize=1.0)
     assert out.status == "sat"
     states = {n: out.model.node_states[1].get(n, frozenset()) for n in graph.nodes}
     verdict = verify_abstraction(graph, out.model.domain, out.model.objects[1], states)
@@ -82,13 +92,8 @@ def _first_use(domain, predicate: str) -> int:
 
 def test_same_arity_predicates_are_numbered_in_order_of_first_use():
     # predicate symmetry breaking: slots of one arity appear in order of first use
-    graph = read_graph(GRAPHS / "blocks4ops_3.lp")
-    labels = sorted(graph.labels)
-    ids = {lab: k for k, lab in enumerate(labels, start=1)}
-    programs = bound_facts(labels, 5, 2, 2) + graph_facts(GraphFacts(graph, 1, None, (3, 3)),
-                                                          ids)
-    out = GroundedProgram(programs, [encoding_path("strips.lp")], threads=2).solve(
-        labels, 30.0, 0.5, "blocks")
+    graph, out = _solve("blocks4ops_3.lp", (5, 2, 2), (3, 3), threads=2, limit=30.0,
+                        optimize=0.5)
     assert out.status == "sat"
     preds = out.model.domain.predicates
     assert len({p.arity for p in preds}) < len(preds)  # some arity is shared
