@@ -73,6 +73,7 @@ from bop_forklift_adapt.control.reference import (
     REFERENCE_UNITS,
     reference_between,
 )
+from bop_forklift_adapt.navigation.goal_prior import REACHED_WITHIN
 from bop_forklift_adapt.navigation.run_in import navigate_with_run_in
 from bop_forklift_adapt.platform import symbolic_state
 from bop_forklift_adapt.sim.actuators import ForkParams, fork_tip_matrix, vehicle_pose_for_tip
@@ -273,8 +274,9 @@ class OperatorVariability(BaseModel):
     start_heading: float = Field(default=math.radians(15.0), ge=0)
     arrival_tolerance: tuple[float, float] = (0.25, math.radians(7.0))
     #: The operator lines up with the line drive instead of re-planning the approach when
-    #: already this close (lateral m, heading rad, along m; ClassicalParams).
-    skip_approach_within: tuple[float, float, float] = (0.25, math.radians(8.0), 0.6)
+    #: already this close (lateral m, heading rad, along m; ClassicalParams): the
+    #: navigation module's own "already there" (REACHED_WITHIN).
+    skip_approach_within: tuple[float, float, float] = REACHED_WITHIN
     #: Record the load's approach as one navigation goal (phase ``approach_goal`` at the
     #: navigation reference level; the learned load then starts with a goal phase that
     #: the navigation module executes). Off by default: on the 10-demonstration cycle it

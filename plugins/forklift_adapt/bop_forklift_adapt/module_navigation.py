@@ -24,12 +24,9 @@ import numpy as np
 
 from bop_core.errors import PolicyError
 from bop_core.oracle import ObservationLayout
+from bop_core.skills.anchored import policy_action_size, with_plain_values
 from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
-from bop_forklift_adapt.sim.planar import Planar, relative
-
-
-def _planar(matrix: np.ndarray) -> Planar:
-    return (float(matrix[0, 3]), float(matrix[1, 3]), math.atan2(matrix[1, 0], matrix[0, 0]))
+from bop_forklift_adapt.sim.planar import Planar, planar_of_matrix, relative
 
 
 def target_in_ee(layout: ObservationLayout, obs: np.ndarray, entity: str) -> Planar:
@@ -67,7 +64,7 @@ def demonstrated_goal(demonstrations, carrying: bool, entity_channel: str = "pos
         target = demo.metadata["entities"][0]
         ee = pose_matrix(demo.observations[EE_CHANNEL][-1])
         place = pose_matrix(demo.observations[entity_channel + target][-1])
-        offsets.append(relative(_planar(ee), _planar(place)))
+        offsets.append(relative(planar_of_matrix(ee), planar_of_matrix(place)))
     if not offsets:
         raise PolicyError("module navigation: no navigate demonstrations "
                           f"{'with' if carrying else 'without'} a pallet on the forks to "
@@ -111,13 +108,12 @@ class ModuleNavigationSkill:
         if self._vector is None:
             carrying = any(b.carried for b in self.platform.simulator.pallets)
             goal = self.goals[int(carrying)]
-            vector = np.zeros(self.layout.reduced_action_size + 1)
+            vector = np.zeros(policy_action_size(self.layout))
             vector[:4] = (goal[0], goal[1], math.cos(goal[2]), math.sin(goal[2]))
             if self.layout.anchor_height_dim is not None:  # hold the forks' height
-                plain = [d for d in self.layout.active_action_dims
-                         if d not in self.layout.anchor_pose_dims]
-                vector[4 + plain.index(self.layout.anchor_height_dim)] = -_relative_height(
-                    self.layout, obs, self.layout.height_anchor)
+                vector = with_plain_values(self.layout, vector, {
+                    self.layout.anchor_height_dim: -_relative_height(
+                        self.layout, obs, self.layout.height_anchor)})
             self._vector = vector
         return self._vector.copy()
 
