@@ -19,7 +19,13 @@ The search runs an outer loop over small hyperparameters, cheapest first:
   candidates are confirmed by the verifier (a refuted candidate is added as a nogood and
   the same grounding re-solved; after a few, the next wider ball is grounded).
 - Iterative deepening keeps a timed-out tier's grounded program (``clingo_call.py``) and
-  resumes it, learnt nogoods included, on the next pass instead of grounding it again.
+  resumes it, learnt nogoods included, instead of grounding it again: inside a pass every
+  tier first gets a short slice (``call_time_s / 4``) and the timed-out ones are resumed
+  with doubling slices up to the pass's call time (solve times are heavy-tailed: a hard
+  tier ranked cheap no longer holds up an easy one behind it); later passes resume them.
+- Tiers whose actions have at most one parameter ground unary and nullary predicates
+  only (binary schema atoms need two distinct parameters), which keeps their grounding
+  small.
   When a verification graph refutes the model, it joins the learning set (the
   learner-strips practice of learning on small instances and verifying on larger ones).
 
@@ -77,6 +83,13 @@ class SearchConfig:
     def arity_bound(self, label_index: int) -> int:
         """The parameter bound of the label at ``label_index`` (0-based)."""
         return self.label_arities[label_index] if self.label_arities else self.action_arity
+
+    def predicate_arity(self, limit: int) -> int:
+        """The largest predicate arity a model in this tier can use: a binary schema atom
+        needs two distinct parameters of one action (``strips.lp``), so with at most one
+        parameter per action every predicate is unary or nullary (``limit``: the bound)."""
+        widest = max(self.label_arities) if self.label_arities else self.action_arity
+        return min(limit, widest)
 
     def includes(self, other: SearchConfig) -> bool:
         """Whether every model within ``other``'s bounds is within this tier's."""
@@ -272,7 +285,9 @@ class ASPAbstractionSolver:
     ``split_from_arity``: with up to this many labels, tiers whose arity bound ``k`` is at
     least ``split_from_arity`` also come with per-label bounds (some labels ``k - 1``);
     ``extra_objects``: a further learning graph (a ball of a refuting graph) may have up
-    to this many objects more than the leading graph's tier bound.
+    to this many objects more than the leading graph's tier bound (1: a larger instance
+    of the family adds an entity; each extra object multiplies the ball's groundings,
+    blocks3ops' right tier took 21 s with 3 extra and 2.8 s with 1).
     """
 
     name = "asp"
@@ -282,7 +297,7 @@ class ASPAbstractionSolver:
                  max_action_arity: int = 3, domain_name: str = "learned",
                  max_ground_size: float = 6e5, budget_growth: float = 4.0,
                  max_split_labels: int = 3, split_from_arity: int = 3,
-                 extra_objects: int = 3):
+                 extra_objects: int = 1):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -382,6 +397,13 @@ class ASPAbstractionSolver:
                 most = min(self.max_objects, 2 * max(len(o) for o in objects.values()) + 4)
                 found = self.find_valuation(model.domain, labels, g, deadline=deadline,
                                             max_objects=most)
+                if found is None and deadline is not None and time.perf_counter() >= deadline:
+                    # out of time is not a refutation: say so instead of re-learning
+                    tried.append(f"time limit reached while verifying the model on {g.name}")
+                    raise AbstractionError(
+                        f"time limit reached while verifying the model learned on "
+                        f"{[x.name for x in learning]} on {g.name} ({len(g.nodes)} nodes); "
+                        "raise the time limit", tried=tried)
                 if found is None:
                     refuted = g
                     break
@@ -617,7 +639,8 @@ class ASPAbstractionSolver:
         # iterative deepening over a cost budget: pass j tries the maximal tiers of cost
         # <= budget_j (budget growing by budget_growth per pass from the cheapest tier's,
         # so few wide passes instead of many narrow ones) plus the timed-out tiers
-        # still grounded, each for call_time_s * 2**(j-2) seconds, cheapest first
+        # still grounded, each for up to call_time_s * 2**(j-2) seconds in rounds of
+        # doubling slices, cheapest first
         budget, top = configs[0][1], configs[-1][1]
         cost_of = dict(configs)
         passes = 0
@@ -631,68 +654,84 @@ class ASPAbstractionSolver:
             call_time = self.call_time_s * 2.0 ** (passes - 2)
             passes += 1
             budget *= self.budget_growth
-            for config in todo:
-                if config in refuted or self._implied(config, refuted):
-                    continue
-                remaining = None if deadline is None else deadline - time.perf_counter()
-                if remaining is not None and remaining <= 0.5:
-                    tried.append(f"{mode}: stopped before {config} (time limit)")
+            # rounds inside the pass: every tier first gets a short slice, then the
+            # timed-out ones (still grounded) are resumed with doubling slices until each
+            # had call_time; so a hard tier ranked cheap delays the others by one slice
+            # per round, not by a whole call_time (solve times are heavy-tailed)
+            spent: dict[SearchConfig, float] = {}
+            slice_s = min(call_time, self.call_time_s / 4)
+            queue = todo
+            while queue:
+                again: list[SearchConfig] = []
+                for config in queue:
+                    if config in refuted or self._implied(config, refuted):
+                        continue
+                    remaining = None if deadline is None else deadline - time.perf_counter()
+                    if remaining is not None and remaining <= 0.5:
+                        tried.append(f"{mode}: stopped before {config} (time limit)")
+                        say(tried[-1])
+                        return None, {}
+                    programs = bound_facts(labels, config.predicates,
+                                           config.predicate_arity(bounds.max_predicate_arity),
+                                           config.action_arity, config.label_arities)
+                    for i, g in enumerate(learning, start=1):
+                        rng = (config.objects, config.objects) if bounds.num_objects else \
+                            (1, config.objects + (0 if i == 1 else self.extra_objects))
+                        complete_nodes = (self._balls[g.name][1] if g.name in self._balls
+                                          else None) if complete else set()
+                        graph_hints = self._graph_hints(g.name)
+                        if graph_hints is not None:
+                            rng = (len(graph_hints.entities), len(graph_hints.entities))
+                            programs += hint_facts(i, graph_hints, label_ids)
+                        programs += graph_facts(GraphFacts(g, i, complete_nodes, rng), label_ids)
+                    if bounds.max_static_predicates is not None:
+                        programs.append(f":- #count {{ P : static(P) }} > "
+                                        f"{bounds.max_static_predicates}.")
+                    limit = min(slice_s, call_time - spent.get(config, 0.0))
+                    limit = limit if remaining is None else min(limit, remaining)
+                    optimize, total = self.optimize_time_s, None
+                    if len(configs) == 1 and remaining is not None:
+                        # one tier (e.g. pinned by hints): no restarts, and the time left
+                        # optimises the model (sparse partial graphs need it)
+                        limit = optimize = total = remaining
+                    resumed = config in grounded
+                    say(f"{mode}: {'resuming' if resumed else 'trying'} {config} for up to "
+                        f"{limit:.0f} s")
+                    if resumed:
+                        program, size = grounded.pop(config)
+                    else:
+                        program = GroundedProgram(programs, [encoding_path("strips.lp")],
+                                                  self.threads)
+                        size = grounding_estimate(sum(len(g.edges) for g in learning), config,
+                                                  config.predicate_arity(
+                                                      bounds.max_predicate_arity),
+                                                  nodes=sum(len(g.nodes) for g in learning),
+                                                  label_edges=label_edges)
+                    out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
+                    spent[config] = spent.get(config, 0.0) + out.seconds
+                    how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
+                    tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s {how}")
                     say(tried[-1])
-                    return None, {}
-                programs = bound_facts(labels, config.predicates, bounds.max_predicate_arity,
-                                       config.action_arity, config.label_arities)
-                for i, g in enumerate(learning, start=1):
-                    rng = (config.objects, config.objects) if bounds.num_objects else \
-                        (1, config.objects + (0 if i == 1 else self.extra_objects))
-                    complete_nodes = (self._balls[g.name][1] if g.name in self._balls
-                                      else None) if complete else set()
-                    graph_hints = self._graph_hints(g.name)
-                    if graph_hints is not None:
-                        rng = (len(graph_hints.entities), len(graph_hints.entities))
-                        programs += hint_facts(i, graph_hints, label_ids)
-                    programs += graph_facts(GraphFacts(g, i, complete_nodes, rng), label_ids)
-                if bounds.max_static_predicates is not None:
-                    programs.append(f":- #count {{ P : static(P) }} > "
-                                    f"{bounds.max_static_predicates}.")
-                limit = call_time if remaining is None else min(call_time, remaining)
-                optimize, total = self.optimize_time_s, None
-                if len(configs) == 1 and remaining is not None:
-                    # one tier (e.g. pinned by hints): no restarts, and the time left
-                    # optimises the model (sparse partial graphs need it)
-                    limit = optimize = total = remaining
-                resumed = config in grounded
-                say(f"{mode}: {'resuming' if resumed else 'trying'} {config} for up to "
-                    f"{limit:.0f} s")
-                if resumed:
-                    program, size = grounded.pop(config)
-                else:
-                    program = GroundedProgram(programs, [encoding_path("strips.lp")],
-                                              self.threads)
-                    size = grounding_estimate(sum(len(g.edges) for g in learning), config,
-                                              bounds.max_predicate_arity,
-                                              nodes=sum(len(g.nodes) for g in learning),
-                                              label_edges=label_edges)
-                out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
-                tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s "
-                             + ("(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"))
-                say(tried[-1])
-                if out.status == "unknown" and \
-                        sum(v for _, v in grounded.values()) + size <= 2 * self.max_ground_size:
-                    grounded[config] = (program, size)
-                del program
-                if out.status == "unsat":
-                    refuted.add(config)
-                    for other in [c for c in grounded if self._implied(c, refuted)]:
-                        del grounded[other]
-                elif out.status == "sat":
-                    self._name_objects(out.model, learning)
-                    stats = {"complete": complete, "config": config.__dict__,
-                             "first_model_s": round(out.first_model_s or 0.0, 3),
-                             "best_model_s": round(out.best_model_s or 0.0, 3),
-                             "optimum_proven": out.optimum_proven, "cost": out.model.cost,
-                             "unobserved_transitions": out.model.unobserved,
-                             "ground_s": round(out.ground_s, 3)}
-                    return out.model, stats
+                    if out.status == "unknown" and \
+                            sum(v for _, v in grounded.values()) + size <= 2 * self.max_ground_size:
+                        grounded[config] = (program, size)
+                        if spent[config] < call_time - 0.1:
+                            again.append(config)  # resumed later in this pass
+                    del program
+                    if out.status == "unsat":
+                        refuted.add(config)
+                        for other in [c for c in grounded if self._implied(c, refuted)]:
+                            del grounded[other]
+                    elif out.status == "sat":
+                        self._name_objects(out.model, learning)
+                        stats = {"complete": complete, "config": config.__dict__,
+                                 "first_model_s": round(out.first_model_s or 0.0, 3),
+                                 "best_model_s": round(out.best_model_s or 0.0, 3),
+                                 "optimum_proven": out.optimum_proven, "cost": out.model.cost,
+                                 "unobserved_transitions": out.model.unobserved,
+                                 "ground_s": round(out.ground_s, 3)}
+                        return out.model, stats
+                queue, slice_s = again, slice_s * 2
         return None, {}
 
     @staticmethod
