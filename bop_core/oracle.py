@@ -61,7 +61,8 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
 #: Layout fields added later, left out of the fingerprint while they hold their default
 #: (so layouts saved before they existed keep their fingerprint).
 OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
-                   "anchor_relative_pose": False, "phase_anchors": []}
+                   "anchor_relative_pose": False, "anchor_stop_line": False,
+                   "phase_anchors": []}
 
 
 class PhaseAnchor(BaseModel):
@@ -164,6 +165,10 @@ class ObservationLayout(BaseModel):
     #: current ``y_A`` and heading, not absolute (a phase that holds its line, e.g. a
     #: retract out of a pallet's pockets).
     anchor_relative_pose: bool = False
+    #: The policy also predicts the anchored ``x`` where the straight motion under way ends
+    #: (its last entry), and the executor never advances past it
+    #: (:mod:`bop_core.skills.anchored`, "Stop line").
+    anchor_stop_line: bool = False
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.
@@ -228,6 +233,8 @@ class ObservationLayout(BaseModel):
                                  "anchor_height_dim is set")
         if self.anchor_x_absolute and self.action_anchor is None:
             raise ValueError("anchor_x_absolute needs an action anchor")
+        if self.anchor_stop_line and self.action_anchor is None:
+            raise ValueError("anchor_stop_line needs an action anchor")
         if self.action_names and len(self.action_names) != self.action_size:
             raise ValueError(f"{len(self.action_names)} action_names for action_size "
                              f"{self.action_size}")

@@ -431,7 +431,9 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
     update: dict[str, Any] = {"action_anchor": anchor,
                               "anchor_pose_dims": tuple(anchored.pose_dims),
                               "anchor_x_absolute": layout.reference_level
-                              in anchored.goal_levels}
+                              in anchored.goal_levels,
+                              "anchor_stop_line": anchored.stop_line and
+                              layout.reference_level not in anchored.goal_levels}
     if anchored.height_dim is not None and anchored.height_dim in layout.active_action_dims:
         update["anchor_height_dim"] = anchored.height_dim
         update["height_anchor"] = choose_height_anchor(

@@ -251,3 +251,56 @@ def test_relative_pose_phase_holds_its_line_with_a_constant_target():
     for k in range(10):
         np.testing.assert_allclose(decode_policy_action(lay, targets[k], ees[k], anchor),
                                    actions[k], atol=1e-9)
+
+
+# -- stop line ----------------------------------------------------------------------------
+def test_motion_stops_label_where_each_straight_motion_ends():
+    from bop_core.skills.anchored import motion_stops
+
+    along = np.array([0.0, 0.02, 0.04, 0.06, 0.06, 0.06, 0.04, 0.02])
+    advance = np.array([0.02, 0.02, 0.02, 0.0, 0.001, -0.02, -0.02, -0.02])
+    np.testing.assert_allclose(motion_stops(along, advance),
+                               [0.06, 0.06, 0.06, 0.06, 0.06, 0.0, 0.0, 0.0])
+
+
+def test_stop_line_round_trips_and_clips_an_advance_past_it():
+    lay = layout().model_copy(update={"anchor_stop_line": True})
+    anchor = planar(5.0, -2.0, 0.4)
+    alongs = np.array([-2.0, -1.9, -1.8, -1.75, -1.75])  # a line drive that stops
+    tips = np.stack([anchor @ planar(x, 0.0, 0.0) for x in alongs])
+    rows = [[*planar_poses(np.linalg.inv(tips[t]) @ tips[min(t + 1, 4)])[0], 0.0]
+            for t in range(5)]
+    actions = np.array(rows)
+    anchors = np.repeat(anchor[None], 5, 0)
+    targets = policy_targets(lay, actions, tips, anchors)
+    assert targets.shape == (5, policy_action_size(lay)) == (5, 6)
+    np.testing.assert_allclose(targets[:3, -1], -1.75, atol=1e-9)  # one stop for the drive
+    for t in range(5):  # the stop never binds on the demonstration itself
+        np.testing.assert_allclose(decode_policy_action(lay, targets[t], tips[t], anchor),
+                                   actions[t], atol=1e-9)
+    # an advance of 20 cm from -1.8 with the stop line at -1.75 goes only to the line ...
+    vec = targets[2].copy()
+    vec[0] = 0.2
+    assert decode_policy_action(lay, vec, tips[2], anchor)[0] == pytest.approx(0.05)
+    # ... and a tip already past the line holds instead of pushing on
+    assert decode_policy_action(lay, vec, anchor @ planar(-1.7, 0, 0), anchor)[0] == \
+        pytest.approx(0.0, abs=1e-9)
+    # a reverse motion stops at its own line behind the tip
+    back = targets[2].copy()
+    back[0], back[-1] = -0.2, -1.9
+    assert decode_policy_action(lay, back, tips[2], anchor)[0] == pytest.approx(-0.1)
+    # a goal (absolute x) is its own stop: the stop entry is ignored
+    goal = lay.model_copy(update={"anchor_x_absolute": True})
+    vec_goal = targets[0].copy()
+    vec_goal[0] = -1.0
+    assert decode_policy_action(goal, vec_goal, tips[0], anchor)[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="anchor_stop_line"):
+        ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_stop_line": True})
+
+
+def test_motion_stops_with_an_anchor_that_rides_along_count_the_advances_to_come():
+    from bop_core.skills.anchored import motion_stops
+
+    along = np.full(5, 0.9)  # the pallet on the forks: the tip does not move in its frame
+    advance = np.array([-0.03, -0.03, -0.03, 0.0, 0.0])
+    np.testing.assert_allclose(motion_stops(along, advance), [0.81, 0.84, 0.87, 0.9, 0.9])

@@ -17,6 +17,7 @@ from bop_core.skills.diffusion import (  # noqa: E402
     DiffusionSubPolicy,
     action_chunks,
     chunk_episodes,
+    consensus_chunk,
 )
 
 TINY = {"hidden_dim": 16, "n_blocks": 1, "step_embedding_dim": 8, "batch_size": 64}
@@ -334,3 +335,41 @@ def test_weights_that_do_not_fit_the_saved_architecture_are_rejected(tmp_path):
     cfg_path.write_text(json.dumps(data))
     with pytest.raises(PolicyFileError, match="do not match the architecture"):
         DiffusionSubPolicy.load(tmp_path / "pi")
+
+
+# -- consensus sampling -------------------------------------------------------------------
+def test_consensus_chunk_averages_within_the_densest_mode_only():
+    rng = np.random.default_rng(0)
+    near = 1.0 + 0.05 * rng.standard_normal((9, 2, 1))
+    far = -1.0 + 0.05 * rng.standard_normal((7, 2, 1))
+    chunks = np.concatenate([far, near])
+    chosen = consensus_chunk(chunks, neighbours=5)
+    assert chosen.shape == (2, 1)
+    assert np.all(chosen > 0.8), "the larger mode wins and the other is not averaged in"
+    spread_one = np.std([consensus_chunk(1.0 + 0.05 * rng.standard_normal((16, 2, 1)), 1)
+                         for _ in range(200)])
+    spread_avg = np.std([consensus_chunk(1.0 + 0.05 * rng.standard_normal((16, 2, 1)), 8)
+                         for _ in range(200)])
+    assert spread_one < 0.05 * 0.6 and spread_avg < 0.05 * 0.6, "both shrink the sampler's spread"
+    with pytest.raises(PolicyError, match="neighbours"):
+        consensus_chunk(chunks, neighbours=17)
+    with pytest.raises(ValueError, match="consensus_neighbours"):
+        DiffusionPolicyConfig(consensus_samples=4, consensus_neighbours=5)
+
+
+def test_select_action_with_consensus_is_steadier_than_one_sample():
+    rng = np.random.default_rng(1)
+    obs = rng.uniform(-1, 1, (256, 2))
+    acts = (0.5 * obs[:, :1] + 0.2 * rng.standard_normal((256, 1)))[:, None, :]
+    spreads = {}
+    for samples, neighbours in ((1, 1), (16, 6)):
+        policy = tiny_policy(consensus_samples=samples, consensus_neighbours=neighbours)
+        policy.fit(obs, acts, epochs=20, seed=0)
+        draws = []
+        for _ in range(60):
+            policy.reset()
+            draws.append(policy.select_action(obs[3])[0])
+        spreads[samples] = float(np.std(draws))
+    print(f"\nspread of the executed action: one sample {spreads[1]:.3f}, consensus "
+          f"{spreads[16]:.3f}")
+    assert spreads[16] < 0.6 * spreads[1]

@@ -123,7 +123,7 @@ def test_a_crooked_insertion_is_caught_by_the_success_criteria():
     sim.reset(seed=0, start=vehicle_pose_for_tip(start_tip, sim.config.forks),
               forks=ForkState(lift=entry))
     truth = sim.truth
-    drive_line(sim.fork_tip, lambda: truth().vehicle.gamma, lambda: truth().vehicle.speed,
+    drive_line(sim.fork_tip, lambda: truth().vehicle.speed,
                sim.step, crooked, 1.1, 0.2, entry, sim.config.control_period)
     for _ in range(30):
         sim.step([0.0, 0.0, 0.0, 0.01, 0.0])
@@ -212,3 +212,21 @@ def test_settle_lift_can_hold_the_side_shift_while_the_forks_move():
     assert truth().forks.shift == pytest.approx(0.08, abs=0.002)
     settle_lift(lambda: truth().forks.lift, sim.step, 0.3)
     assert abs(truth().forks.shift) < 0.03  # without shift_now the shift is centred
+
+
+@pytest.mark.parametrize("start_gamma", [-0.12, 0.12])
+def test_a_constant_reverse_reference_straightens_the_vehicle_whatever_its_articulation(
+        start_gamma):
+    """The reference's last entry is the articulation at the target: a policy that does not
+    observe the articulation asks for a straight reverse with one constant vector."""
+    from bop_forklift_adapt.sim.vehicle import VehicleState
+
+    sim = ForkliftSimulator(default_scene())
+    sim.reset(seed=0, start=VehicleState(x=4.0, y=0.0, theta=0.0, gamma=start_gamma))
+    for _ in range(60):
+        sim.step([-0.03, 0.0, 0.0, 0.0, 0.0])
+    vehicle = sim.truth().vehicle
+    assert abs(vehicle.gamma) < 0.02, "the reverse asked for articulation 0 and got it"
+    assert vehicle.x < 4.0 - 1.0, "it backed up"
+    # the straightening turns the rear body by a bounded amount, not a growing swing
+    assert abs(vehicle.theta) < abs(start_gamma)

@@ -82,7 +82,7 @@ def test_every_demonstration_starts_at_a_place_and_names_its_entities(demos):
             assert entities[0] in loaded and end_standing[entities[0]] == entities[1]
         assert demo.metadata["entity_labels"] == {**dict.fromkeys(PALLETS, "pallet"),
                                                   **dict.fromkeys(PLACES, "place")}
-        assert demo.metadata["action_names"] == ["dx", "dy", "dtheta", "dz", "dgamma"]
+        assert demo.metadata["action_names"] == ["dx", "dy", "dtheta", "dz", "gamma"]
 
 
 def test_training_channels_are_world_poses_with_unit_quaternions(demos):

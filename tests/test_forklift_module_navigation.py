@@ -23,7 +23,7 @@ NAVIGATE = Action(name="navigate", parameters=("?to", "?from"),
 
 def test_module_navigation_parks_at_the_goal_and_then_holds_still():
     layout = build_layout(NAVIGATE, action_demonstrations=[np.ones((3, 5))],
-                          action_names=["dx", "dy", "dtheta", "dz", "dgamma"],
+                          action_names=["dx", "dy", "dtheta", "dz", "gamma"],
                           relative_transform="all", rotation_axes=("r00", "r10"))
     layout = layout.model_copy(update={"action_anchor": "?to", "anchor_pose_dims": (0, 1, 2),
                                        "anchor_x_absolute": True,

@@ -23,6 +23,18 @@ pallet's centre line, heading along it. This module converts both ways:
   frame with the *current* poses of the end effector and the anchor, so an action chunk
   keeps pointing at the same place in the anchor's frame while the robot moves.
 
+Stop line (``AnchoredActions.stop_line``, ``ObservationLayout.anchor_stop_line``). An
+advance says how fast to go, not where to stop, and a stop point the observation pins
+down only to a centimetre (a fork insertion ends 5 cm before the backrest meets the
+pallet) is a step the network smooths over: it kept advancing through the stop. With the
+stop line the policy also predicts, as its last entry, the anchored ``x`` of the
+controlled frame where the straight motion under way ends (:func:`motion_stops`: the
+next step at which the advance stops or reverses; the current ``x`` when it stands still;
+with an anchor that rides along, such as a lifted pallet, where the motion would end were
+the anchor to stay put), which is one constant over a whole line drive, and the executor
+clips the advance so the target never passes it (:func:`decode_policy_action`). Ignored in
+a layout with the absolute ``x_A`` (a goal is its own stop).
+
 Held entity. When the skill starts with an entity on the end effector (an unload: the
 pallet on the forks), the target is that entity's pose in the anchor frame (where the
 pallet should go: onto the place line, whatever its offset on the forks) and the end
@@ -69,6 +81,11 @@ from bop_core.oracle import OracleError
 #: ``x_anchor`` in a layout with ``anchor_x_absolute``).
 ANCHORED_POSE_NAMES = ("advance_x_anchor", "y_anchor", "cos_heading_anchor",
                        "sin_heading_anchor")
+#: Name of the last policy action entry of a layout with ``anchor_stop_line``.
+STOP_LINE_NAME = "stop_x_anchor"
+#: An advance smaller than this (m per control period) counts as standing still when the
+#: stop line's labels are computed (:func:`motion_stops`).
+STILL_ADVANCE = 2e-3
 
 
 class AnchoredActions(BaseModel):
@@ -88,7 +105,8 @@ class AnchoredActions(BaseModel):
     whose actions are goals, anchored with the absolute ``x_A`` (module docstring).
     ``per_phase``: each phase of a multi-phase automaton chooses its own anchor, held
     entity, height anchor and absolute or relative pose targets
-    (:func:`choose_phase_anchors`).
+    (:func:`choose_phase_anchors`). ``stop_line``: the policy also predicts where the
+    motion under way ends, and the executor never advances past it (module docstring).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -102,6 +120,7 @@ class AnchoredActions(BaseModel):
     steer_held: bool = True
     goal_levels: tuple[str, ...] = ()
     per_phase: bool = False
+    stop_line: bool = False
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -142,8 +161,45 @@ def check_pose_dims(operator: str, active: Sequence[int], pose_dims: Sequence[in
 
 def policy_action_size(layout) -> int:
     """Size of the policy's action vector for ``layout`` (one more than the active dims
-    when the layout anchors its actions: the heading becomes ``cos, sin``)."""
-    return layout.reduced_action_size + (1 if layout.action_anchor else 0)
+    when the layout anchors its actions: the heading becomes ``cos, sin``; one more with
+    the stop line)."""
+    if not layout.action_anchor:
+        return layout.reduced_action_size
+    return layout.reduced_action_size + 1 + (1 if layout.anchor_stop_line else 0)
+
+
+def motion_stops(along: np.ndarray, advance: np.ndarray, still: float = STILL_ADVANCE
+                 ) -> np.ndarray:
+    """The stop line's labels ``(T,)``: for each step, the anchored ``x`` (m) where the
+    straight motion under way ends.
+
+    ``along (T,)`` is the controlled frame's anchored ``x`` at each step and ``advance
+    (T,)`` the advance commanded there. A step whose ``|advance|`` is below ``still`` stands
+    still and its stop is where it is. A moving step's run ends at the first later step
+    that stands still or moves the other way (or with the demonstration); its stop is
+    ``along`` there, or, when the anchor moved along with the controlled frame so that
+    ``along`` changed by less than half the advances commanded (a carried pallet as the
+    anchor), ``along`` now plus the advances still to come: where the motion would end if
+    the anchor stayed put.
+    """
+    x = np.asarray(along, dtype=float)
+    adv = np.asarray(advance, dtype=float)
+    count = len(x)
+    sign = np.where(np.abs(adv) < still, 0.0, np.sign(adv))
+    ends = np.arange(count)  # for each step, the index just after its run
+    end = count
+    for t in range(count - 1, -1, -1):
+        if sign[t] == 0.0 or (t + 1 < count and sign[t + 1] != sign[t]):
+            end = t + 1
+        ends[t] = end
+    commanded = np.concatenate([[0.0], np.cumsum(adv)])
+    stops = x.copy()
+    for t in np.flatnonzero(sign != 0.0):
+        e = ends[t]
+        to_come = commanded[e] - commanded[t]
+        seen = (x[e] if e < count else x[-1] + adv[-1]) - x[t]
+        stops[t] = x[t] + seen if abs(seen) >= 0.5 * abs(to_come) else x[t] + to_come
+    return stops
 
 
 def _controlled(layout, ee_planar: np.ndarray, held: np.ndarray | None, count: int
@@ -188,8 +244,11 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
         column = plain_dims.index(layout.anchor_height_dim)
         heights = np.asarray(ee, dtype=float).reshape(-1, 4, 4)[:, 2, 3]
         plain[:, column] += heights - _heights(layout, height_anchor, len(acts))
-    return np.concatenate([advance[:, None], target[:, 1:2], np.cos(target[:, 2:3]),
-                           np.sin(target[:, 2:3]), plain], axis=1)
+    columns = [advance[:, None], target[:, 1:2], np.cos(target[:, 2:3]),
+               np.sin(target[:, 2:3]), plain]
+    if layout.anchor_stop_line:
+        columns.append(motion_stops(now[:, 0], target[:, 0] - now[:, 0])[:, None])
+    return np.concatenate(columns, axis=1)
 
 
 def _heights(layout, height_anchor: np.ndarray | None, count: int) -> np.ndarray:
@@ -211,22 +270,29 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     if vec.shape != (policy_action_size(layout),):
         raise OracleError(f"operator {layout.operator!r}: anchored policy action has shape "
                           f"{vec.shape}, expected ({policy_action_size(layout)},) = "
-                          f"{ANCHORED_POSE_NAMES} + the other active dims")
+                          f"{ANCHORED_POSE_NAMES} + the other active dims"
+                          + (f" + {STOP_LINE_NAME}" if layout.anchor_stop_line else ""))
     heading = math.atan2(vec[3], vec[2])
     ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
     controlled = _controlled(layout, ee_planar, held, 1)
     now = _relative(anchor_planar, controlled)[0]
     along = 0.0 if layout.anchor_x_absolute else now[0]
+    advance = vec[0]
+    if layout.anchor_stop_line and not layout.anchor_x_absolute:
+        room = vec[-1] - now[0]  # how far the stop line lies ahead (+) or behind (-)
+        advance = min(advance, max(room, 0.0)) if advance > 0 else \
+            max(advance, min(room, 0.0))
     lateral = vec[1]
     if layout.anchor_relative_pose:
         lateral, heading = lateral + now[1], heading + now[2]
-    target = _compose(anchor_planar, np.array([[along + vec[0], lateral, heading]]))
+    target = _compose(anchor_planar, np.array([[along + advance, lateral, heading]]))
     ee_target = _compose(target, _relative(controlled, ee_planar))
     ee_frame = _relative(ee_planar, ee_target)[0]
     full = np.zeros(layout.action_size)
     pose_dims = list(layout.anchor_pose_dims)
     full[pose_dims] = ee_frame
-    full[_plain_dims(layout.active_action_dims, pose_dims)] = vec[4:]
+    plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
+    full[plain_dims] = vec[len(ANCHORED_POSE_NAMES):len(ANCHORED_POSE_NAMES) + len(plain_dims)]
     if layout.anchor_height_dim is not None:
         ee_height = float(np.asarray(ee, dtype=float).reshape(4, 4)[2, 3])
         full[layout.anchor_height_dim] += float(_heights(layout, height_anchor, 1)[0]) - ee_height

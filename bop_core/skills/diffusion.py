@@ -254,6 +254,11 @@ class DiffusionPolicyConfig(BaseModel):
     :func:`lagged_observations`.
     ``layout`` is the oracle's observation layout (opaque JSON); its fingerprint is saved
     and checked on load. ``sampling_seed`` seeds the policy's own sampling generator.
+    ``consensus_samples`` (1: off) is how many chunks :meth:`DiffusionSubPolicy.select_action`
+    draws per observation, and ``consensus_neighbours`` how many of them it averages
+    (:func:`consensus_chunk`): the chunk executed is the mean of the medoid and its nearest
+    samples, so the sampler's spread within one mode shrinks while a second mode is never
+    averaged in.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -275,6 +280,8 @@ class DiffusionPolicyConfig(BaseModel):
     motion_lag: int = Field(0, ge=0)
     inference_threads: int | None = Field(None, ge=1)
     sampling_seed: int = 0
+    consensus_samples: int = Field(1, ge=1, le=256)
+    consensus_neighbours: int = Field(1, ge=1)
     layout: dict[str, Any] = {}
 
     @field_validator("layout", mode="before")
@@ -287,7 +294,35 @@ class DiffusionPolicyConfig(BaseModel):
         if self.n_action_steps > self.horizon:
             raise ValueError(f"n_action_steps ({self.n_action_steps}) must not exceed horizon "
                              f"({self.horizon})")
+        if self.consensus_neighbours > self.consensus_samples:
+            raise ValueError(f"consensus_neighbours ({self.consensus_neighbours}) must not "
+                             f"exceed consensus_samples ({self.consensus_samples})")
         return self
+
+
+def consensus_chunk(chunks: np.ndarray, neighbours: int = 1,
+                    scale: np.ndarray | None = None) -> np.ndarray:
+    """One chunk ``(horizon, m)`` that stands for samples ``chunks (N, horizon, m)``.
+
+    The medoid (the sample with the smallest summed Euclidean distance to the others, each
+    action entry divided by ``scale (m,)``, e.g. the normalizer's half ranges, so metres
+    and radians weigh alike) averaged with its ``neighbours - 1`` nearest samples. Samples
+    of another mode are far from the medoid and stay out of the mean, so a multi-modal
+    distribution still yields one of its modes, not the average of two.
+    """
+    samples = np.asarray(chunks, dtype=float)
+    if samples.ndim != 3 or len(samples) == 0:
+        raise PolicyError(f"consensus_chunk: expected chunks (N, horizon, m), got shape "
+                          f"{samples.shape}")
+    if not 1 <= neighbours <= len(samples):
+        raise PolicyError(f"consensus_chunk: neighbours must be in 1..{len(samples)}, got "
+                          f"{neighbours}")
+    unit = np.ones(samples.shape[-1]) if scale is None else np.asarray(scale, dtype=float)
+    flat = (samples / np.where(unit > 0, unit, 1.0)).reshape(len(samples), -1)
+    distances = np.linalg.norm(flat[:, None, :] - flat[None, :, :], axis=-1)
+    medoid = int(np.argmin(distances.sum(axis=1)))
+    nearest = np.argsort(distances[medoid], kind="stable")[:neighbours]
+    return samples[nearest].mean(axis=0)
 
 
 class DiffusionManifest(BaseModel):
@@ -583,10 +618,24 @@ class DiffusionSubPolicy:
                                          "DiffusionSubPolicy.select_action")
         self._recent.append(observation)
         if not self._queue:
-            chunk = (self.sample(observation, lagged=self._recent[0]) if self.config.motion_lag
-                     else self.sample(observation))
+            lagged = self._recent[0] if self.config.motion_lag else None
+            count = self.config.consensus_samples
+            if count == 1:
+                chunk = (self.sample(observation, lagged=lagged) if lagged is not None
+                         else self.sample(observation))
+            else:
+                batch = np.repeat(observation[None, :], count, axis=0)
+                chunks = (self.sample(batch, lagged=np.repeat(lagged[None, :], count, axis=0))
+                          if lagged is not None else self.sample(batch))
+                chunk = consensus_chunk(chunks, self.config.consensus_neighbours,
+                                        self._action_half_range())
             self._queue.extend(chunk[:self.config.n_action_steps])
         return self._queue.popleft()
+
+    def _action_half_range(self) -> np.ndarray:
+        """Half the training range of each action entry (the normalizer's scale)."""
+        _, _, act_norm = self._require_fitted()
+        return act_norm.center_and_half_range()[1]
 
     def termination(self, history: np.ndarray) -> float:
         """Always 0.0: termination is learned separately (TerminationPredictor)."""

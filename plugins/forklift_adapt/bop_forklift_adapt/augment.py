@@ -358,8 +358,7 @@ def _execute_phases(sim: ForkliftSimulator, recorder: SkillRecorder, demo: Demon
                              on_period=record_goal)
         elif phase in LINE_PHASES:
             settle_lift(lambda: sim.truth().forks.lift, apply, lift)
-            drive_line(sim.fork_tip, lambda: sim.truth().vehicle.gamma,
-                       lambda: sim.truth().vehicle.speed, apply,
+            drive_line(sim.fork_tip, lambda: sim.truth().vehicle.speed, apply,
                        planar_of_matrix(line.as_matrix()), 0.0,
                        float(getattr(operator, LINE_PHASES[phase])), lift, period,
                        operator.deceleration)

@@ -136,16 +136,18 @@ def _widen_anchored(base_layout: ObservationLayout, layout: ObservationLayout,
                     vector: np.ndarray) -> np.ndarray:
     """An anchored policy action of ``base_layout`` as one of ``layout`` (same anchor, a
     superset of plain active dims; the added ones zero)."""
-    from bop_core.skills.anchored import ANCHORED_POSE_NAMES
+    from bop_core.skills.anchored import ANCHORED_POSE_NAMES, policy_action_size
 
     pose = len(ANCHORED_POSE_NAMES)
     base_plain = [d for d in base_layout.active_action_dims
                   if d not in base_layout.anchor_pose_dims]
     plain = [d for d in layout.active_action_dims if d not in layout.anchor_pose_dims]
-    out = np.zeros(pose + len(plain))
+    out = np.zeros(policy_action_size(layout))
     out[:pose] = vector[:pose]
     for k, dim in enumerate(base_plain):
         out[pose + plain.index(dim)] = vector[pose + k]
+    if layout.anchor_stop_line:
+        out[-1] = vector[-1]  # the stop line: both layouts come from the base's anchoring
     return out
 
 

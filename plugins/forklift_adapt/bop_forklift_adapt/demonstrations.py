@@ -24,7 +24,7 @@ are while pallets move.
 Recording. A :class:`SkillRecorder` is attached to whatever drives the simulator (the
 classical controller's ``record`` callback, navigation's ``on_period``) and is called once
 per control period *after* the reference was applied. It pairs each control reference
-(5,) ``[dx, dy, dtheta, dz, dgamma]`` (m, m, rad, m, rad; fork-tip frame ``F``) with the
+(5,) ``[dx, dy, dtheta, dz, gamma]`` (m, m, rad, m, rad; fork-tip frame ``F``) with the
 observation taken *before* it, so ``observations[name][t]`` is what the policy saw when
 it chose ``actions[t]``. A navigation is recorded at the navigation reference level
 (``metadata["reference_level"] == "navigation"``, paper 4.2.2's K = 2): each period's
@@ -250,10 +250,11 @@ class OperatorVariability(BaseModel):
     """How much one operator episode differs from the nominal controller.
 
     Uniform ranges (low, high) for the classical controller's ``standoff``, ``insertion``,
-    ``retreat`` (m) and speeds (m/s); Gaussian standard deviations for the pallets' pose
-    on their place (m, rad) and the navigation end pose (m, rad). An episode starts with
-    the fork tip ``standoff`` in front of a place, moved by up to ``start_offset`` (m,
-    uniform, along and across) and ``start_heading_offset`` (rad). ``start_box`` /
+    ``retreat`` (m) and speeds (m/s; backing out of the pockets slower than approaching);
+    Gaussian standard deviations for the pallets' pose on their place (m, rad) and the
+    navigation end pose (m, rad). An episode starts with the fork tip ``standoff`` in
+    front of a place, moved by up to ``start_offset`` (m, uniform, along and across) and
+    ``start_heading_offset`` (rad). ``start_box`` /
     ``start_heading`` are the rectangle ``(x_min, y_min, x_max, y_max)`` (m) and heading
     range (rad) of :func:`random_start` (anywhere in the yard, no place).
     """
@@ -264,6 +265,7 @@ class OperatorVariability(BaseModel):
     retreat: tuple[float, float] = (1.9, 2.3)
     approach_speed: tuple[float, float] = (0.3, 0.42)
     insert_speed: tuple[float, float] = (0.16, 0.24)
+    retreat_speed: tuple[float, float] = (0.2, 0.3)
     pallet_position_std: float = Field(default=0.08, ge=0)
     pallet_heading_std: float = Field(default=math.radians(2.0), ge=0)
     stop_position_std: float = Field(default=0.06, ge=0)
@@ -293,7 +295,7 @@ def operator_params(rng: np.random.Generator, variability: OperatorVariability
                            insertion=rng.uniform(*v.insertion),
                            retreat=rng.uniform(*v.retreat),
                            approach_speed=rng.uniform(*v.approach_speed),
-                           retreat_speed=rng.uniform(*v.approach_speed),
+                           retreat_speed=rng.uniform(*v.retreat_speed),
                            insert_speed=rng.uniform(*v.insert_speed),
                            skip_approach_within=v.skip_approach_within)
 

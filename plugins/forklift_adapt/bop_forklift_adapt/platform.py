@@ -328,7 +328,7 @@ class ForkliftPlatform:
         return arrays
 
     def apply(self, action: np.ndarray, level: str | None = None) -> None:
-        """Track one control reference ``[dx, dy, dtheta, dz, dgamma]`` for one period, or
+        """Track one control reference ``[dx, dy, dtheta, dz, gamma]`` for one period, or
         at ``level`` :data:`~bop_forklift_adapt.control.reference.NAVIGATION_LEVEL` drive
         to the goal it gives (:class:`~bop_forklift_adapt.navigation.goal_prior.
         NavigationGoalPrior`, relative to the estimated fork tip)."""
@@ -371,7 +371,7 @@ class ForkliftPlatform:
 
     def action_limits(self, level: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Per-period bounds ``(low, high)`` (5,) of the control reference ``[dx, dy,
-        dtheta, dz, dgamma]`` (m, m, rad, m, rad); the prior saturates beyond them. At the
+        dtheta, dz, gamma]`` (m, m, rad, m, rad); the prior saturates beyond them. At the
         navigation level: the bounds of a goal."""
         limits = NAVIGATION_LIMITS if level == NAVIGATION_LEVEL else REFERENCE_LIMITS
         return -limits.copy(), limits.copy()

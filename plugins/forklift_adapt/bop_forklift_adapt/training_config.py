@@ -49,6 +49,17 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   strong / 50 % soft before, 10 % / 80 % with it; forcing the retract's lateral and
   heading targets relative (``anchor_relative_pose``) gave 20 % / 80 %, but the data rule
   does not pick it there (spreads 4.1 cm / 1.0 deg relative against 5.1 cm / 0.65 deg);
+- **stop line** (``AnchoredActions.stop_line``): the policy also predicts where the line
+  drive under way ends and never advances past it. The network's advance did not slow
+  down at the insertion depth (it predicted 2 cm per period at the stop on its own
+  training data), so loads drove the backrest into the pallet; the stop is one constant
+  per line drive, which it learns to a centimetre or two;
+- **consensus of 16 draws** (:data:`CONSENSUS`): one draw's lateral target spread 2.5 cm
+  at a fixed observation, more than a third of the pocket clearance; the consensus spread
+  0.9 cm. Alone it scored lower (the majority of draws keeps advancing at the stop, where
+  a single draw sometimes stops); with the stop line it scored higher. On one
+  10-demonstration run (20 trials, strong / soft): 5 % / 75 % without either, 25 % / 50 %
+  with the stop line, 40 % / 60 % with both;
 - **sizes**: diffusion 3000 steps and the small termination predictor keep the training of
   all phases near 3 minutes on a shared 2-core CPU; inference on one thread
   (``inference_threads``) keeps a control period near 5 ms.
@@ -89,6 +100,10 @@ PLANAR_AXES_BY_LABEL = {"pallet": ("x", "y")}
 REFERENCE_POSE_DIMS = (0, 1, 2)
 #: The reference's fork height change ``dz``: anchored as the target height above a place.
 REFERENCE_HEIGHT_DIM = 3
+#: Chunks drawn per policy call and how many of them around the medoid are averaged
+#: (:func:`bop_core.skills.diffusion.consensus_chunk`): one draw's lateral target spread
+#: 2.5 cm (the pockets leave 6.4 cm), the consensus of 16 draws 0.9 cm.
+CONSENSUS = dict(consensus_samples=16, consensus_neighbours=4)
 #: Corrective copies per demonstration and their offsets (m, m, rad): lateral and heading.
 CORRECTIVE = dict(copies=4, sigma=(0.0, 0.2, math.radians(11.5)))
 
@@ -105,7 +120,7 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
     top-level fields (a ``diffusion`` / ``termination`` dict replaces the whole dict).
     """
     robust = dict(observation_min_half_range=OBSERVATION_MIN_HALF_RANGE, inference_threads=1)
-    chunks = dict(horizon=16, n_action_steps=8)
+    chunks = dict(horizon=16, n_action_steps=8, **CONSENSUS)
     common: dict[str, Any] = dict(
         ee_channel="ee_pose", pose_prefix="pose.", relative_transform="all",
         rotation_encoding="6d", rotation_axes=PLANAR_ROTATION_AXES,
@@ -114,7 +129,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
-                                         goal_levels=(NAVIGATION_LEVEL,), per_phase=True))
+                                         goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
+                                         stop_line=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},

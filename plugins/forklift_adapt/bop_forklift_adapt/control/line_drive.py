@@ -3,8 +3,8 @@
 Each period the carrot sits on the line a speed-dependent step beyond the tip's
 projection (``v = min(speed, sqrt(2 a |remaining|))``, at least ``min_speed``) and the
 reference asks for the line's heading, the given fork height and, because the line is
-straight, zero articulation (``dgamma = -gamma``: when reversing, the mirrored controller
-places the front-axle goal on the line). Works forward and reversing.
+straight, zero articulation (when reversing, the mirrored controller then places the
+front-axle goal on the line). Works forward and reversing.
 """
 
 from __future__ import annotations
@@ -20,17 +20,17 @@ from bop_forklift_adapt.sim.planar import Planar, compose, relative
 
 
 def drive_line(tip: Callable[[], tuple[float, float, float, float]],
-               gamma: Callable[[], float], speed_now: Callable[[], float],
+               speed_now: Callable[[], float],
                apply: Callable[[np.ndarray], object], line: Planar, end: float, speed: float,
                lift: float, period: float, deceleration: float = 0.3,
                update: Callable[[], Planar] | None = None, max_periods: int = 1500,
                tolerance: float = 0.003, min_speed: float = 0.03) -> int:
     """Drive until the tip's along-line coordinate (m, in the ``line`` frame) is ``end``.
 
-    ``tip``/``gamma``/``speed_now`` read the fork-tip pose ``(x, y, theta, z)``, the
-    articulation and the speed; ``apply`` executes one reference; ``update`` may refine
-    the line every period (e.g. from detections). Returns the periods used. Raises
-    :class:`ControlError` after ``max_periods``.
+    ``tip``/``speed_now`` read the fork-tip pose ``(x, y, theta, z)`` and the speed;
+    ``apply`` executes one reference; ``update`` may refine the line every period (e.g.
+    from detections). Returns the periods used. Raises :class:`ControlError` after
+    ``max_periods``.
     """
     periods = 0
     while True:
@@ -45,7 +45,7 @@ def drive_line(tip: Callable[[], tuple[float, float, float, float]],
         v = min(speed, math.sqrt(2 * deceleration * abs(remaining)))
         step = direction * min(max(v, min_speed) * period, abs(remaining))
         carrot = compose(line, (along + step, 0.0, 0.0))
-        apply(reference_between(now, (carrot[0], carrot[1], carrot[2], lift), -gamma()))
+        apply(reference_between(now, (carrot[0], carrot[1], carrot[2], lift), 0.0))
         periods += 1
         if periods >= max_periods:
             raise ControlError(f"line drive did not reach {end:+.3f} m along the line within "

@@ -83,9 +83,8 @@ class ForkliftControlPrior:
             if abs(offset[1]) <= self.line_tolerance and \
                     abs(offset[2]) <= self.heading_tolerance:
                 settle_lift(lambda: model.truth().forks.lift, apply, goal[3])
-                drive_line(model.fork_tip, lambda: model.truth().vehicle.gamma,
-                           lambda: model.truth().vehicle.speed, apply, goal[:3], 0.0, 0.5,
-                           goal[3], period)
+                drive_line(model.fork_tip, lambda: model.truth().vehicle.speed, apply,
+                           goal[:3], 0.0, 0.5, goal[3], period)
                 continue
             target: Planar = vehicle_pose_for_tip(goal[:3], self.sim.config.forks)
             try:

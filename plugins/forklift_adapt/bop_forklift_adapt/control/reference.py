@@ -1,13 +1,17 @@
 """The forklift's control reference (the policy's action space) and how the prior tracks it.
 
-A control reference is a vector (5,) ``[dx, dy, dtheta, dz, dgamma]`` (m, m, rad, m, rad):
+A control reference is a vector (5,) ``[dx, dy, dtheta, dz, gamma]`` (m, m, rad, m, rad):
 the fork-tip target for the next control period, given relative to the current fork-tip
 frame ``F`` (:mod:`bop_forklift_adapt.sim.actuators`; unshifted, at the tine tips): the
-target's planar pose in ``F`` is ``(dx, dy, dtheta)``, its height is ``z_T + dz``, and the
-vehicle's articulation at the target is ``gamma + dgamma``. Because ``F``
+target's planar pose in ``F`` is ``(dx, dy, dtheta)``, its height is ``z_T + dz``, and
+``gamma`` is the vehicle's articulation at the target (absolute, not a change: a straight
+reverse asks for 0 whatever the articulation now, so a policy that does not observe the
+articulation can still ask for it; as a change, a policy's small bias fed back into the
+reversing controller and turned the vehicle 10-16 degrees while the tines were still in
+the pockets). Because ``F``
 excludes the side shift, ``dy`` is the lateral position the forks should be at, which the
 side shift takes up directly (eq. 11, ``s_d = y'_P``); ``dx`` is the distance to drive in
-the period and ``dtheta`` the heading change. ``dgamma`` only matters when reversing: it
+the period and ``dtheta`` the heading change. ``gamma`` only matters when reversing: it
 places the front-axle goal of the mirrored controller (eqs. 8-10 themselves have no
 articulation goal). Entries beyond
 :data:`REFERENCE_LIMITS` are clipped (actuator saturation). At the navigation level
@@ -28,7 +32,7 @@ target rotated a lot relative to the vehicle) the previous direction is kept, so
 tracker has this one bit of state (``reset`` sets it to forks first). Reversing, the
 mirrored form of eqs. 8-10 (:func:`~bop_forklift_adapt.control.base.base_control`)
 tracks the front axle toward the goal's front axle (rear-axle goal with articulation
-``gamma + dgamma``), and the speed and the stop use that front-axle ``e_x``.
+``gamma``), and the speed and the stop use that front-axle ``e_x``.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ from bop_forklift_adapt.sim.planar import Planar, compose
 from bop_forklift_adapt.sim.vehicle import VehicleParams, VehicleState, front_axle_pose
 
 #: Names and units of the control reference entries (``Demonstration.metadata``).
-REFERENCE_NAMES = ("dx", "dy", "dtheta", "dz", "dgamma")
+REFERENCE_NAMES = ("dx", "dy", "dtheta", "dz", "gamma")
 REFERENCE_UNITS = ("m", "m", "rad", "m", "rad")
 REFERENCE_SIZE = len(REFERENCE_NAMES)
 #: Largest magnitude of each entry per control period.
@@ -58,7 +62,7 @@ REFERENCE_LIMITS = np.array([1.0, 1.5, 0.8, 0.3, 1.4])
 #: The reference level of the navigation module (``ForkliftPlatform.apply(reference,
 #: level=NAVIGATION_LEVEL)``): the same five entries give the *goal* of a navigation, the
 #: goal fork tip in the current fork-tip frame and its height change, which Hybrid A*
-#: plus path tracking (ending with a straight run-in) drive to; ``dgamma`` is unused.
+#: plus path tracking (ending with a straight run-in) drive to; ``gamma`` is unused.
 NAVIGATION_LEVEL = "navigation"
 #: Largest magnitude of each entry of a navigation goal (m, m, rad, m, rad).
 NAVIGATION_LIMITS = np.array([60.0, 60.0, math.pi, 0.3, 1.4])
@@ -100,14 +104,14 @@ def validate_navigation_goal(reference: np.ndarray | list[float]) -> np.ndarray:
 
 
 def reference_between(tip: tuple[float, float, float, float],
-                      target: tuple[float, float, float, float], dgamma: float = 0.0
+                      target: tuple[float, float, float, float], gamma: float = 0.0
                       ) -> np.ndarray:
     """The (unclipped) reference (5,) that moves fork tip ``q_T`` to ``target``
-    ``(x, y, theta, z)`` with articulation change ``dgamma``."""
+    ``(x, y, theta, z)`` with the vehicle's articulation ``gamma`` (rad) there."""
     c, s = math.cos(tip[2]), math.sin(tip[2])
     dx, dy = target[0] - tip[0], target[1] - tip[1]
     dtheta = math.atan2(math.sin(target[2] - tip[2]), math.cos(target[2] - tip[2]))
-    return np.array([c * dx + s * dy, -s * dx + c * dy, dtheta, target[3] - tip[3], dgamma])
+    return np.array([c * dx + s * dy, -s * dx + c * dy, dtheta, target[3] - tip[3], gamma])
 
 
 class LowLevelCommand(tuple):
@@ -147,7 +151,7 @@ class PeriodTracker:
                                                     float(reference[2])))
         self.target = (planar[0], planar[1], planar[2], tip[3] + float(reference[3]))
         self.goal = vehicle_pose_for_tip(planar, self.forks)
-        self.goal_gamma = state.gamma + float(reference[4])
+        self.goal_gamma = float(reference[4])
         rear_e_x = body_frame_error(state.pose, self.goal)[0]
         front_e_x = self._front_e_x(state)
         if rear_e_x < -ARRIVAL_TOLERANCE and front_e_x < -ARRIVAL_TOLERANCE:

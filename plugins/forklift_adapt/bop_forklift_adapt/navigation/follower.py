@@ -35,7 +35,7 @@ Reversing, the prior regulates the front axle (the leading axle; mirrored eqs. 8
 :mod:`bop_forklift_adapt.control.base`). The follower therefore runs its carrot (and the
 look-ahead heading) along the path of the *front axle* on reverse segments and hands the
 prior the configuration whose front axle sits on that carrot with the path's
-articulation there (``dgamma`` of the reference).
+articulation there (the reference's ``gamma``).
 
 Segment end. The along-path remainder is the arc length left; within ``end_zone`` metres
 of the end it is the tracked axle's distance to the end pose along the end pose's line
@@ -187,14 +187,14 @@ class PathFollower:
         gamma_goal = float(np.interp(min(progress + ahead, self._arc[last]), self._arc,
                                      self.path.gammas))
         carrot = self._slide(carrot, state, direction, ahead, gamma_goal)
-        dgamma = 0.0
         if direction < 0:  # the configuration whose front axle is on the carrot
             carrot = rear_pose_for_front(carrot, gamma_goal, self._vehicle)
-            dgamma = gamma_goal - state.gamma
+        else:  # forward, eqs. 8-10 have no articulation goal: keep the articulation
+            gamma_goal = state.gamma
         tip_now = fork_tip_pose(state.pose, forks, self.forks)
         tip_goal = fork_tip_pose(carrot, forks.model_copy(update={"shift": 0.0}), self.forks)
         reference = reference_between(tip_now, (tip_goal[0], tip_goal[1], tip_goal[2],
-                                                tip_now[3]), dgamma)
+                                                tip_now[3]), gamma_goal)
         reference[3] = dz
         return reference
 

@@ -62,9 +62,8 @@ def navigate_with_run_in(simulator: ForkliftSimulator, goal: Planar, *,
 
     tip_x = simulator.config.forks.tip_x
     tip_line = compose(goal, (tip_x, 0.0, 0.0))
-    drive_line(simulator.fork_tip, lambda: simulator.truth().vehicle.gamma,
-               lambda: simulator.truth().vehicle.speed, apply, tip_line, 0.0, speed, hold,
-               simulator.config.control_period)
+    drive_line(simulator.fork_tip, lambda: simulator.truth().vehicle.speed, apply, tip_line,
+               0.0, speed, hold, simulator.config.control_period)
     error = body_frame_error(simulator.truth().vehicle.pose, goal)
     reached = math.hypot(error[0], error[1]) <= tolerance[0] and abs(error[2]) <= tolerance[1]
     if recorded:

@@ -3,7 +3,7 @@
 Time advances in control periods of ``control_period`` seconds (default 0.1 s, 10 Hz),
 each split into ``physics_substeps`` physics steps. :meth:`ForkliftSimulator.step` takes a
 control reference (:mod:`bop_forklift_adapt.control.reference`: ``[dx, dy, dtheta, dz,
-dgamma]``, the fork-tip target in the fork-tip frame) and tracks it with the control prior (eqs.
+gamma]``, the fork-tip target in the fork-tip frame) and tracks it with the control prior (eqs.
 8-11) for one period; :meth:`ForkliftSimulator.drive` applies raw actuator commands
 instead. After each period the sensors are sampled: :meth:`observe` returns what the
 robot knows (odometry, fork encoders, GNSS, pallet detections), :meth:`truth` what really
@@ -208,7 +208,7 @@ class ForkliftSimulator:
 
     # --- stepping ---------------------------------------------------------------------
     def step(self, reference: np.ndarray | list[float]) -> ForkliftObservation:
-        """Track one control reference ``[dx, dy, dtheta, dz, dgamma]`` for one period.
+        """Track one control reference ``[dx, dy, dtheta, dz, gamma]`` for one period.
 
         Raises :class:`~bop_core.errors.ControlError` for a malformed reference."""
         self._require_ready("step")
