@@ -205,6 +205,12 @@ class ExecutorConfig(BaseModel):
     #: the goal is a full training snapshot: success needs the state to equal it, not
     #: only to contain it (a learned domain's goal atoms may also hold mid-task)
     exact_goal: bool = False
+    #: a skill's final termination counts only once the state evaluator recognises the
+    #: state and the operator's effects hold there; until then a policy that can
+    #: ``resume()`` (a skill automaton) keeps running its last phase, within the
+    #: operator's step limit (a load whose predictor fired before the pallet was lifted
+    #: goes on lifting instead of driving off without it)
+    confirm_effects: bool = True
 
 
 class OperatorOutcome(BaseModel):
@@ -496,6 +502,22 @@ class Executor:
         except BopError as exc:  # pragma: no cover - a platform that cannot stop
             log.write("stop_failed", error=str(exc))
 
+    def _effects_unconfirmed(self, policy: Any, effects: tuple[frozenset[Atom],
+                             frozenset[Atom], frozenset[str]] | None) -> bool:
+        """Whether a policy that just terminated should keep running
+        (:attr:`ExecutorConfig.confirm_effects`): it can ``resume()``, and the evaluator
+        does not recognise the state or the operator's effects do not hold in it."""
+        if not self.config.confirm_effects or effects is None or \
+                not callable(getattr(policy, "resume", None)):
+            return False
+        try:
+            observed = self._evaluate()
+        except BopError:
+            return False  # the check before the next operator reports the evaluator
+        if self.state_evaluator is None or not self.config.check_states:
+            return False
+        return observed is None or not effects_hold(*effects, observed)
+
     def _evaluate(self) -> frozenset[Atom] | None:
         if self.state_evaluator is None or not self.config.check_states:
             return None
@@ -570,8 +592,10 @@ class Executor:
             if successor is None:
                 return self._fail(outcome, "planning", f"{step} is not applicable in the "
                                   f"expected state {sorted(map(str, state))}", state)
+            effects = (bind_atoms(action.add_effects, binding),
+                       bind_atoms(action.del_effects, binding), frozenset(binding.values()))
             try:
-                record = self._run_operator(index, step, binding, state, log)
+                record = self._run_operator(index, step, binding, state, log, effects)
             except _OperatorFailure as failure:
                 if failure.outcome is not None:
                     outcome.operators.append(failure.outcome)
@@ -580,9 +604,7 @@ class Executor:
             outcome.operators.append(record)
             outcome.steps += record.steps
             index += 1
-            pending_effects = (bind_atoms(action.add_effects, binding),
-                               bind_atoms(action.del_effects, binding),
-                               frozenset(binding.values()))
+            pending_effects = effects
             state = successor
 
     def _fail(self, outcome: ExecutionOutcome, module: FailedModule, reason: str,
@@ -648,7 +670,9 @@ class Executor:
         return clamped, bool(np.any(clamped != action))
 
     def _run_operator(self, index: int, step: GroundAction, binding: dict[str, str],
-                      state: frozenset[Atom], log: ExecutionLog) -> OperatorOutcome:
+                      state: frozenset[Atom], log: ExecutionLog,
+                      effects: tuple[frozenset[Atom], frozenset[Atom], frozenset[str]]
+                      | None = None) -> OperatorOutcome:
         skill = self.skills[step.name]
         layout = skill.layout
         policy = skill.policy
@@ -732,6 +756,14 @@ class Executor:
                 raise _OperatorFailure("skill", reason, result("timed_out", reason))
             done = getattr(policy, "done", None)
             if (done if done is not None else probability >= skill.threshold):
+                if self._effects_unconfirmed(policy, effects):
+                    policy.resume()
+                    if getattr(policy, "timed_out", False):
+                        reason = (f"{step}: phase {phase_name} reached its step limit before "
+                                  "the operator's effects were observed")
+                        raise _OperatorFailure("skill", reason, result("timed_out", reason))
+                    if not getattr(policy, "done", False):
+                        continue
                 record = result("completed")
                 log.write("operator_end", **record.model_dump(mode="json"))
                 return record

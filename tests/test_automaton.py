@@ -99,6 +99,27 @@ def test_termination_reaches_the_threshold_only_when_the_whole_operator_is_compl
         automaton.select_action(np.zeros(2))
 
 
+def test_resume_keeps_the_last_phase_running_but_not_a_timed_out_one():
+    second = ConstantPolicy([0.0, 1.0])
+    automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0, 0.0]), RecordingTermination(1)),
+                                SkillPhase(second, RecordingTermination(2), max_steps=5)])
+    run(automaton, 20)
+    assert automaton.done and automaton.phase == 1
+    automaton.resume()
+    assert not automaton.done and automaton.step_log[-1].event == "resumed"
+    assert automaton.select_action(np.ones(2)).tolist() == [0.0, 1.0]
+    assert automaton.termination() >= 0.5 and automaton.done, "it may fire again"
+    assert second.resets == 1, "resuming does not restart the phase"
+    while not automaton.timed_out:  # resumed until the phase's steps are used up
+        automaton.resume()
+        if not automaton.done:
+            automaton.select_action(np.ones(2))
+            automaton.termination()
+    assert automaton.done and automaton.phase_step == 5
+    automaton.resume()
+    assert automaton.done, "a time-out is not resumed"
+
+
 def test_without_a_history_the_automaton_uses_its_own_record():
     beta = RecordingTermination(2)
     automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0, 1.0]), beta)])

@@ -12,7 +12,12 @@ import json
 import numpy as np
 import pytest
 from platforms.operator_model import demonstrate
-from platforms.scripted_skills import ClaimsSuccessSkill, FrozenSkill, ScriptedSliderSkill
+from platforms.scripted_skills import (
+    ClaimsSuccessSkill,
+    EarlyFiringSkill,
+    FrozenSkill,
+    ScriptedSliderSkill,
+)
 from platforms.slider_panel import ACTION_LIMITS, ACTION_NAMES, ENTITY_LABELS, SliderPanel
 
 from bop_core.errors import PDDLError, PolicyError
@@ -213,6 +218,25 @@ def test_a_skill_that_claims_success_without_effects_is_blamed_after_bounded_rep
     assert outcome.replans == 2 and len(outcome.plans) == 3
     assert [o.effects_confirmed for o in outcome.operators] == [False, False, False]
     assert platform.stopped
+
+
+def test_a_skill_that_fires_before_its_effects_hold_keeps_running_until_they_do():
+    platform = SliderPanel()
+    platform.reset(19, on="slider_a")
+    early = EarlyFiringSkill("switch_off")
+    outcome = executor(platform, switch_off=early).run(on("slider_c"), on("slider_a"))
+    assert outcome.success, outcome.reason
+    assert outcome.replans == 0, "the early firing never reached the state check"
+    assert early.resumed > 0 and outcome.operators[0].steps > early.fire_at
+    assert [o.effects_confirmed for o in outcome.operators] == [True, True]
+    # without the confirmation the early firing ends the operator at once
+    platform.reset(19, on="slider_a")
+    early = EarlyFiringSkill("switch_off")
+    outcome = executor(platform, switch_off=early,
+                       config=ExecutorConfig(confirm_effects=False)).run(
+        on("slider_c"), on("slider_a"))
+    assert early.resumed == 0 and outcome.operators[0].steps == early.fire_at
+    assert outcome.operators[0].effects_confirmed is False
 
 
 def test_without_state_checks_the_executor_trusts_the_skills():

@@ -103,7 +103,8 @@ class GoalExecuted:
 class AutomatonStepInfo(BaseModel):
     """What happened at one step, for logging: ``event`` is ``running`` (no termination
     evaluated yet or below threshold), ``advanced`` (moved to the next phase), ``done``
-    (last phase terminated) or ``timed_out`` (a phase reached ``max_steps``)."""
+    (last phase terminated), ``resumed`` (it fired, but :meth:`SkillAutomaton.resume`
+    kept it running) or ``timed_out`` (a phase reached ``max_steps``)."""
 
     step: int
     phase: int
@@ -111,7 +112,7 @@ class AutomatonStepInfo(BaseModel):
     phase_step: int
     probability: float | None = None
     threshold: float
-    event: Literal["running", "advanced", "done", "timed_out"] = "running"
+    event: Literal["running", "advanced", "done", "resumed", "timed_out"] = "running"
 
 
 class PhaseManifest(BaseModel):
@@ -269,6 +270,20 @@ class SkillAutomaton:
         prime = getattr(policy, "prime", None)
         if callable(prime) and previous:  # hand the motion so far to the next sub-policy
             prime(np.stack(previous))
+
+    def resume(self) -> None:
+        """Take back the final phase's firing: the last phase keeps running, e.g. because
+        the executor does not yet observe the operator's effects. No-op unless the
+        automaton is done by its last phase's termination (a time-out stays done); a
+        phase without steps left times out instead."""
+        if not self._done or self._timed_out or self._phase != len(self.phases) - 1:
+            return
+        if self.phase_step >= self.phases[self._phase].max_steps:
+            self._time_out()  # no steps left to resume with
+            return
+        self._done = False
+        if self.step_log:
+            self.step_log[-1].event = "resumed"
 
     def _time_out(self) -> None:
         self._done = True

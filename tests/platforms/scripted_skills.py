@@ -102,3 +102,33 @@ class ClaimsSuccessSkill:
 
     def termination(self, history: np.ndarray) -> float:
         return 1.0
+
+
+class EarlyFiringSkill(ScriptedSliderSkill):
+    """Fires its termination after ``fire_at`` steps, before the slider moved, like a
+    predictor that fires early; after :meth:`resume` it carries on with the script and
+    terminates when the script is done."""
+
+    def __init__(self, skill: str, fire_at: int = 3):
+        super().__init__(skill)
+        self.fire_at = fire_at
+
+    def reset(self) -> None:
+        super().reset()
+        self.steps = 0
+        self.resumed = 0
+        self.done = False
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        self.steps += 1
+        return super().select_action(obs)
+
+    def termination(self, history: np.ndarray) -> float:
+        fired = (self.steps >= self.fire_at and not self.resumed) or \
+            super().termination(history) == 1.0
+        self.done = fired
+        return 1.0 if fired else 0.0
+
+    def resume(self) -> None:
+        self.resumed += 1
+        self.done = False
