@@ -287,7 +287,11 @@ class ASPAbstractionSolver:
     ``extra_objects``: a further learning graph (a ball of a refuting graph) may have up
     to this many objects more than the leading graph's tier bound (1: a larger instance
     of the family adds an entity; each extra object multiplies the ball's groundings,
-    blocks3ops' right tier took 21 s with 3 extra and 2.8 s with 1).
+    blocks3ops' right tier took 21 s with 3 extra and 2.8 s with 1); ``defer_passes``:
+    tiers above the object cap (:meth:`_object_cap`), or below the object floor (a whole
+    refuting graph that leads: more objects than the model refuted on the smaller graph,
+    :meth:`_learn_from_refutation`), have their cost multiplied by
+    ``budget_growth ** defer_passes``, so they come that many passes later.
     """
 
     name = "asp"
@@ -297,7 +301,7 @@ class ASPAbstractionSolver:
                  max_action_arity: int = 3, domain_name: str = "learned",
                  max_ground_size: float = 6e5, budget_growth: float = 4.0,
                  max_split_labels: int = 3, split_from_arity: int = 3,
-                 extra_objects: int = 1):
+                 extra_objects: int = 1, defer_passes: int = 2):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -310,6 +314,10 @@ class ASPAbstractionSolver:
         self.max_split_labels = max_split_labels
         self.split_from_arity = split_from_arity
         self.extra_objects = extra_objects
+        self.defer_passes = defer_passes
+        self._pending: list[TransitionGraph] = []
+        self._refuted_objects: dict[str, int] = {}
+        self._object_floor: dict[str, int] = {}
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -346,7 +354,14 @@ class ASPAbstractionSolver:
         # completeness constraint)
         self._balls: dict[str, tuple[int, set[int]]] = {}
         self._refuted: dict[tuple, set[SearchConfig]] = {}
+        # leading graph name -> objects of the last model it learned that a larger graph
+        # refuted (the object cap of the next search, _object_cap)
+        self._refuted_objects = {}
+        # graph name -> one more than the objects of the refuted model learned on a smaller
+        # graph before this one led the learning set (_configs' object_floor)
+        self._object_floor = {}
         pending = sorted(verify_graphs, key=lambda g: (len(g.nodes), len(g.edges)))
+        self._pending = pending  # the search reads it (mutated in place below)
         tried: list[str] = []
         self._cover_labels(learning, pending, labels, tried, say)
         started = time.perf_counter()
@@ -406,6 +421,7 @@ class ASPAbstractionSolver:
                         "raise the time limit", tried=tried)
                 if found is None:
                     refuted = g
+                    self._refuted_objects[learning[0].name] = len(objects[learning[0].name])
                     break
                 states[g.name], objects[g.name] = found
             if refuted is None:
@@ -478,6 +494,13 @@ class ASPAbstractionSolver:
             # smaller whole graphs go back to be verified first: a joint solve is much
             # slower than one on the larger graph, and verifying a small graph is cheap
             pending.remove(refuted)
+            # a larger instance of the family has more entities than a smaller one: tiers
+            # with no more objects than the model refuted on the smaller graph are
+            # deferred (blocks4ops_3 after 2 objects on blocks4ops_2: the 2-object tiers
+            # are hard to refute and held up the 3-object model)
+            before = self._refuted_objects.get(learning[0].name)
+            if before is not None:
+                self._object_floor[refuted.name] = before + 1
             smaller = [g for g in learning if g.name not in self._balls
                        and (len(g.nodes), len(g.edges)) < (len(refuted.nodes), len(refuted.edges))]
             learning[:] = [refuted] + [g for g in learning if g not in smaller]
@@ -496,7 +519,8 @@ class ASPAbstractionSolver:
                  skipped: list[str], edges: int | None = None, bound: int = 0,
                  hinted: bool = False, labels: Sequence[str] | None = None,
                  label_edges: Sequence[int] = (),
-                 others: Sequence[tuple[TransitionGraph, int]] = ()
+                 others: Sequence[tuple[TransitionGraph, int]] = (),
+                 object_cap: int | None = None, object_floor: int = 0
                  ) -> list[tuple[SearchConfig, float]]:
         """Every tier of upper bounds ``(n, p, k)`` that the graph does not rule out, with
         its search cost estimate, cheapest first; inside a tier the solver minimises.
@@ -512,7 +536,9 @@ class ASPAbstractionSolver:
         (objects pinned) a tier has ``n + 1`` predicate slots and one arity bound.
         Tiers the graph alone rules out (too few ground atoms to tell its nodes apart,
         fewer groundings than a label's out-degree, or an estimated ground program above
-        ``max_ground_size``) are listed in ``skipped`` without a solver call.
+        ``max_ground_size``) are listed in ``skipped`` without a solver call. Tiers with
+        more objects than ``object_cap`` or fewer than ``object_floor`` are deferred (cost
+        times ``budget_growth ** defer_passes``).
         """
         max_n = bounds.num_objects or self.max_objects
         max_p = bounds.max_predicates or self.max_predicates
@@ -543,6 +569,9 @@ class ASPAbstractionSolver:
                         cost = self._tier_cost(graph, config, arity, bits, needed, skipped,
                                                edges or len(graph.edges), bound, label_edges,
                                                others)
+                        if cost is not None and (object_cap is not None and n > object_cap
+                                                 or n < object_floor):
+                            cost *= self.budget_growth ** self.defer_passes
                         if cost is not None:
                             out.append((config, cost))
         out.sort(key=lambda item: (item[1], item[0].objects, item[0].predicates))
@@ -587,6 +616,25 @@ class ASPAbstractionSolver:
         schema = sum(max(k, 1) ** 3 for k in arities) / len(arities)
         return size * p * schema
 
+    def _object_cap(self, leading: TransitionGraph) -> int | None:
+        """Objects of the leading graph above which tiers are deferred, or None.
+
+        - While a larger graph waits for verification: one less than the leading graph's
+          nodes. With as many objects as states a model can name every state by an
+          object (hanoi1op_3x2: 9 objects, a static adjacency); it explains the small
+          graph and no larger one, and refuting it on the larger graph is slow.
+        - After a larger graph refuted a model learned with this leading graph: that
+          model's object count. The optimum had that many objects; what the refutation
+          asks for is more predicates or parameters, and tiers with many more objects
+          ground for seconds each (blocks3ops: 6 and 13 objects before the right 3).
+        """
+        caps = []
+        if any(len(g.nodes) > len(leading.nodes) for g in self._pending):
+            caps.append(len(leading.nodes) - 1)
+        if leading.name in self._refuted_objects:
+            caps.append(self._refuted_objects[leading.name])
+        return min(caps) if caps else None
+
     @staticmethod
     def _frontier(configs: list[tuple[SearchConfig, float]], budget: float,
                   refuted: set[SearchConfig]) -> list[SearchConfig]:
@@ -620,7 +668,9 @@ class ASPAbstractionSolver:
                                 hinted=first_hints is not None, labels=labels,
                                 label_edges=label_edges,
                                 others=[(g, 0 if bounds.num_objects or self._graph_hints(g.name)
-                                         else self.extra_objects) for g in learning[1:]])
+                                         else self.extra_objects) for g in learning[1:]],
+                                object_cap=self._object_cap(learning[0]),
+                                object_floor=self._object_floor.get(learning[0].name, 0))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         if not configs:
             return None, {}
