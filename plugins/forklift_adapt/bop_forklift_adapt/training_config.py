@@ -59,7 +59,9 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   0.9 cm. Alone it scored lower (the majority of draws keeps advancing at the stop, where
   a single draw sometimes stops); with the stop line it scored higher. On one
   10-demonstration run (20 trials, strong / soft): 5 % / 75 % without either, 25 % / 50 %
-  with the stop line, 40 % / 60 % with both;
+  with the stop line, 40 % / 60 % with both (4 of 16 draws averaged); on a second run,
+  with the executor confirming each operator's effects, 40 % / 70 % with 4 of 16 and
+  60 % / 70 % with 8 of 16;
 - **sizes**: diffusion 3000 steps and the small termination predictor keep the training of
   all phases near 3 minutes on a shared 2-core CPU; inference on one thread
   (``inference_threads``) keeps a control period near 5 ms.
@@ -102,8 +104,9 @@ REFERENCE_POSE_DIMS = (0, 1, 2)
 REFERENCE_HEIGHT_DIM = 3
 #: Chunks drawn per policy call and how many of them around the medoid are averaged
 #: (:func:`bop_core.skills.diffusion.consensus_chunk`): one draw's lateral target spread
-#: 2.5 cm (the pockets leave 6.4 cm), the consensus of 16 draws 0.9 cm.
-CONSENSUS = dict(consensus_samples=16, consensus_neighbours=4)
+#: 2.5 cm (the pockets leave 6.4 cm), the mean of 4 of 16 draws 0.9 cm; with 8 of 16 the
+#: unload's stop line is steadier too (20 trials: 40 % / 70 % -> 60 % / 70 %).
+CONSENSUS = dict(consensus_samples=16, consensus_neighbours=8)
 #: Corrective copies per demonstration and their offsets (m, m, rad): lateral and heading.
 CORRECTIVE = dict(copies=4, sigma=(0.0, 0.2, math.radians(11.5)))
 
