@@ -90,7 +90,10 @@ class StateEvaluator(Protocol):
 
     Returns the ground atoms (learned-domain predicates over the task's object names) that
     hold, or ``None`` when the state cannot be recognised (the executor then trusts the
-    symbolic state it tracks).
+    symbolic state it tracks). An evaluator may also offer ``knows_state(state) -> bool``:
+    whether it would recognise ``state`` (one of its training states); the executor then
+    reads ``None`` where a known state was expected as "the skill is not done yet"
+    (:attr:`ExecutorConfig.confirm_effects`).
     """
 
     def evaluate_state(self) -> frozenset[Atom] | None: ...
@@ -173,6 +176,10 @@ class SnapshotStateEvaluator:
         self.last_node = None if best is None else best[1]
         return None if best is None else best[2]
 
+    def knows_state(self, state: frozenset[Atom]) -> bool:
+        """Whether ``state`` is the valuation of one of the training nodes."""
+        return any(state == known for _, _, known in self._nodes)
+
 
 @dataclass
 class OperatorSkill:
@@ -205,8 +212,9 @@ class ExecutorConfig(BaseModel):
     #: the goal is a full training snapshot: success needs the state to equal it, not
     #: only to contain it (a learned domain's goal atoms may also hold mid-task)
     exact_goal: bool = False
-    #: a skill's final termination counts only once the state evaluator recognises the
-    #: state and the operator's effects hold there; until then a policy that can
+    #: a skill's final termination counts only once the operator's effects hold in the
+    #: observed state (or, when the evaluator recognises no state, only if it would not
+    #: recognise the expected one either: ``knows_state``); until then a policy that can
     #: ``resume()`` (a skill automaton) keeps running its last phase, within the
     #: operator's step limit (a load whose predictor fired before the pallet was lifted
     #: goes on lifting instead of driving off without it)
@@ -503,10 +511,12 @@ class Executor:
             log.write("stop_failed", error=str(exc))
 
     def _effects_unconfirmed(self, policy: Any, effects: tuple[frozenset[Atom],
-                             frozenset[Atom], frozenset[str]] | None) -> bool:
+                             frozenset[Atom], frozenset[str]] | None,
+                             expected: frozenset[Atom]) -> bool:
         """Whether a policy that just terminated should keep running
-        (:attr:`ExecutorConfig.confirm_effects`): it can ``resume()``, and the evaluator
-        does not recognise the state or the operator's effects do not hold in it."""
+        (:attr:`ExecutorConfig.confirm_effects`): it can ``resume()``, and the operator's
+        effects do not hold in the observed state, or the evaluator recognises no state
+        although it knows the ``expected`` one."""
         if not self.config.confirm_effects or effects is None or \
                 not callable(getattr(policy, "resume", None)):
             return False
@@ -516,7 +526,10 @@ class Executor:
             return False  # the check before the next operator reports the evaluator
         if self.state_evaluator is None or not self.config.check_states:
             return False
-        return observed is None or not effects_hold(*effects, observed)
+        if observed is None:
+            knows = getattr(self.state_evaluator, "knows_state", None)
+            return bool(knows(expected)) if callable(knows) else False
+        return not effects_hold(*effects, observed)
 
     def _evaluate(self) -> frozenset[Atom] | None:
         if self.state_evaluator is None or not self.config.check_states:
@@ -595,7 +608,8 @@ class Executor:
             effects = (bind_atoms(action.add_effects, binding),
                        bind_atoms(action.del_effects, binding), frozenset(binding.values()))
             try:
-                record = self._run_operator(index, step, binding, state, log, effects)
+                record = self._run_operator(index, step, binding, state, log, effects,
+                                            successor)
             except _OperatorFailure as failure:
                 if failure.outcome is not None:
                     outcome.operators.append(failure.outcome)
@@ -672,7 +686,8 @@ class Executor:
     def _run_operator(self, index: int, step: GroundAction, binding: dict[str, str],
                       state: frozenset[Atom], log: ExecutionLog,
                       effects: tuple[frozenset[Atom], frozenset[Atom], frozenset[str]]
-                      | None = None) -> OperatorOutcome:
+                      | None = None, expected: frozenset[Atom] = frozenset()
+                      ) -> OperatorOutcome:
         skill = self.skills[step.name]
         layout = skill.layout
         policy = skill.policy
@@ -756,7 +771,7 @@ class Executor:
                 raise _OperatorFailure("skill", reason, result("timed_out", reason))
             done = getattr(policy, "done", None)
             if (done if done is not None else probability >= skill.threshold):
-                if self._effects_unconfirmed(policy, effects):
+                if self._effects_unconfirmed(policy, effects, expected):
                     policy.resume()
                     if getattr(policy, "timed_out", False):
                         reason = (f"{step}: phase {phase_name} reached its step limit before "

@@ -239,6 +239,40 @@ def test_a_skill_that_fires_before_its_effects_hold_keeps_running_until_they_do(
     assert outcome.operators[0].effects_confirmed is False
 
 
+class BlindAfterStart(PanelTruth):
+    """Recognises only the first state it is asked for; ``knows`` is its knows_state."""
+
+    def __init__(self, platform, knows: bool):
+        super().__init__(platform)
+        self.knows = knows
+
+    def evaluate_state(self):
+        if self.calls == 0:
+            return super().evaluate_state()
+        self.calls += 1
+        return None
+
+    def knows_state(self, state):
+        return self.knows
+
+
+def test_an_unrecognised_state_holds_a_skill_only_where_a_known_state_was_expected():
+    for knows in (True, False):
+        platform = SliderPanel()
+        platform.reset(20, on="slider_a")
+        early = EarlyFiringSkill("switch_off")
+        evaluator = BlindAfterStart(platform, knows)
+        outcome = executor(platform, evaluator=evaluator, switch_off=early,
+                           config=ExecutorConfig(operator_step_limit=60)).run(
+            on("slider_c"), on("slider_a"))
+        first = outcome.operators[0]
+        if knows:  # the expected state would be recognised: nothing recognised is not done
+            assert first.status == "timed_out" and first.steps == 60
+            assert not outcome.success and outcome.failed_module == "skill"
+        else:  # a state it could not recognise anyway: the skill is trusted
+            assert first.status == "completed" and first.steps == early.fire_at
+
+
 def test_without_state_checks_the_executor_trusts_the_skills():
     platform = SliderPanel()
     platform.reset(18, on="slider_a")

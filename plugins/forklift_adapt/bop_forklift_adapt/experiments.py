@@ -55,12 +55,19 @@ class TrueStateEvaluator:
         for node_id, valuation in states.items():
             for truth in node_truths(graph, node_id):
                 self._table[truth] = valuation
+        self._known = set(self._table.values())
         self.last_truth: frozenset[str] | None = None
 
     def evaluate_state(self) -> frozenset[Atom] | None:
         truth = frozenset(self._truth(self._platform.simulator, self._platform.thresholds))
         self.last_truth = truth
         return self._table.get(truth)
+
+    def knows_state(self, state: frozenset[Atom]) -> bool:
+        """Whether ``state`` is the learned valuation of a training node (the executor
+        then expects to recognise it)."""
+        return state in self._known
+
 
 
 def _skills(learned: LearnedForklift) -> dict[str, OperatorSkill]:
