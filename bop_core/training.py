@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from bop_core.abstraction.asp_program import pddl_identifier
 from bop_core.abstraction.types import Abstraction
@@ -103,6 +103,10 @@ class TrainingConfig(BaseModel):
     the last one recorded in such a phase (:func:`trim_leading_phases`).
     ``anchored_actions`` re-expresses the planar action target in the frame of the entity
     the skill acts on (:mod:`bop_core.skills.anchored`; off by default).
+    ``termination_thresholds`` sets the firing threshold ``tau_{i,j}`` of single phases
+    (operator name -> phase index -> threshold; the others keep the termination model's
+    ``threshold``): a phase whose handover must not come early, such as an unload's place
+    phase that sets the pallet down where it ends, can ask for a surer predictor.
     ``threads`` sets
     torch's intra-op threads while training (``None`` keeps torch's setting; 1 is fastest
     on a small shared CPU).
@@ -123,6 +127,7 @@ class TrainingConfig(BaseModel):
     axes_by_label: dict[str, tuple[str, ...]] = {}
     corrective: CorrectiveAugmentation = CorrectiveAugmentation()
     anchored_actions: AnchoredActions = AnchoredActions()
+    termination_thresholds: dict[str, dict[int, float]] = {}
     trim_leading_phases: tuple[str, ...] = ()
     phase_step_margin: float = Field(3.0, ge=1.0)
     phase_step_extra: int = Field(20, ge=0)
@@ -132,6 +137,18 @@ class TrainingConfig(BaseModel):
     pose_prefix: str = "pose."
     device: str = "cpu"
     threads: int | None = Field(None, ge=1)
+
+    @field_validator("termination_thresholds")
+    @classmethod
+    def _thresholds_are_probabilities(cls, value: dict[str, dict[int, float]]
+                                      ) -> dict[str, dict[int, float]]:
+        for operator, phases in value.items():
+            for phase, threshold in phases.items():
+                if not 0.0 < threshold <= 1.0 or phase < 0:
+                    raise ValueError(f"termination_thresholds[{operator!r}][{phase}] = "
+                                     f"{threshold}: a phase index >= 0 needs a threshold "
+                                     "in (0, 1]")
+        return value
 
     @classmethod
     def small(cls, seed: int = 0, **overrides: Any) -> TrainingConfig:
@@ -875,7 +892,8 @@ def train_operator(prepared: PreparedOperator, out_dir: Path, config: TrainingCo
             marker = _train_phase(data, layout, config, action.name, j, phase_dir,
                                   fingerprint, progress)
         max_steps = math.ceil(config.phase_step_margin * data.longest) + config.phase_step_extra
-        threshold = config.termination_config(layout).threshold
+        threshold = config.termination_thresholds.get(action.name, {}).get(
+            j, config.termination_config(layout).threshold)
         min_steps.append(int(config.phase_min_fraction * data.shortest))
         level = layout.for_phase(j if phases else None).reference_level
         goal = level is not None and level in config.anchored_actions.goal_levels

@@ -42,7 +42,8 @@ SEGMENTATION = SegmentationConfig(min_size=5, min_variance_fraction=0.05)
 
 
 def tiny_config(seed: int = 0) -> TrainingConfig:
-    config = TrainingConfig.small(seed=seed, segmentation=SEGMENTATION)
+    config = TrainingConfig.small(seed=seed, segmentation=SEGMENTATION,
+                                  termination_thresholds={"switch_on": {1: 0.8}})
     config.diffusion.update(training_steps=30)
     config.termination.update(training_steps=15)
     return config
@@ -79,6 +80,11 @@ def test_rho_maps_learned_objects_to_the_entities_the_demonstrations_acted_on(le
             assert list(row.binding.values()) == by_id[row.demonstration].metadata["entities"]
 
 
+def test_a_phase_threshold_outside_0_1_is_rejected_naming_it():
+    with pytest.raises(ValueError, match=r"termination_thresholds\['load'\]\[0\]"):
+        TrainingConfig(termination_thresholds={"load": {0: 1.5}})
+
+
 def test_rho_errors_name_the_cause(learned):
     demos, graph, abstraction = learned
     vague = [d.model_copy(update={"metadata": {**d.metadata,
@@ -111,6 +117,8 @@ def test_the_library_holds_one_checked_automaton_per_operator(library_dir, learn
         assert record.phases == segmentation["n_phases"] == 4
         automaton = library.automaton(name)
         assert len(automaton.phases) == 4 == len(record.phase_min_steps)
+        thresholds = [p.resolved_threshold() for p in automaton.phases]
+        assert thresholds == ([0.5, 0.8, 0.5, 0.5] if name == "switch_on" else [0.5] * 4)
         for j in range(4):
             phase_dir = library_dir / name / "automaton" / f"phase_{j:02d}"
             assert (phase_dir / "complete.json").is_file()

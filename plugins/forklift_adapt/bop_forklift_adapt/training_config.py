@@ -81,6 +81,11 @@ from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 #: (the change points do not place the lift consistently); unload is place | lower +
 #: retract.
 FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
+#: Firing thresholds of single phases (``TrainingConfig.termination_thresholds``): the
+#: unload's place phase sets the pallet down where it ends, and at 0.5 its predictor fired
+#: while the forklift still advanced 3 cm per period (5 of 20 pallets set down 10.0-11.4 cm
+#: off); at 0.85, 20 trials: 60 % / 70 % -> 65 % / 85 % strong / soft.
+PHASE_THRESHOLDS = {"unload_pallet": {0: 0.85}}
 #: Recorded phases of the operator's controller that re-plan the approach with the
 #: navigation module per period (``Demonstration.metadata["phases"]``); skills are learned
 #: after them. With the approach recorded as a navigation goal (``approach_goal``, see
@@ -130,6 +135,8 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         axes_by_label=dict(PLANAR_AXES_BY_LABEL), trim_leading_phases=TRIMMED_PHASES,
         segmentation=SegmentationConfig(min_size=5, smoothing=5),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
+        termination_thresholds={name: dict(phases)
+                                for name, phases in PHASE_THRESHOLDS.items()},
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
                                          goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
