@@ -104,6 +104,10 @@ def bind_atoms(atoms: Iterable[Atom], binding: Mapping[str, str]) -> frozenset[A
     return frozenset(Atom(a.predicate, tuple(binding.get(x, x) for x in a.args)) for a in atoms)
 
 
+#: An operator's bound (add, delete) effects and the objects it was bound to.
+BoundEffects = tuple[frozenset[Atom], frozenset[Atom], frozenset[str]]
+
+
 def effects_hold(added: frozenset[Atom], deleted: frozenset[Atom], objects: frozenset[str],
                  observed: frozenset[Atom]) -> bool:
     """Whether an operator's own effects show in the observed state.
@@ -510,22 +514,20 @@ class Executor:
         except BopError as exc:  # pragma: no cover - a platform that cannot stop
             log.write("stop_failed", error=str(exc))
 
-    def _effects_unconfirmed(self, policy: Any, effects: tuple[frozenset[Atom],
-                             frozenset[Atom], frozenset[str]] | None,
+    def _effects_unconfirmed(self, policy: Any, effects: BoundEffects | None,
                              expected: frozenset[Atom]) -> bool:
         """Whether a policy that just terminated should keep running
         (:attr:`ExecutorConfig.confirm_effects`): it can ``resume()``, and the operator's
         effects do not hold in the observed state, or the evaluator recognises no state
         although it knows the ``expected`` one."""
         if not self.config.confirm_effects or effects is None or \
+                self.state_evaluator is None or not self.config.check_states or \
                 not callable(getattr(policy, "resume", None)):
             return False
         try:
             observed = self._evaluate()
         except BopError:
             return False  # the check before the next operator reports the evaluator
-        if self.state_evaluator is None or not self.config.check_states:
-            return False
         if observed is None:
             knows = getattr(self.state_evaluator, "knows_state", None)
             return bool(knows(expected)) if callable(knows) else False
@@ -553,7 +555,7 @@ class Executor:
         except BopError as exc:  # the planner's own errors and a state it cannot express
             return self._fail(outcome, "planning", str(exc), state)
         #: bound (add, delete) effects and objects of the operator that ran last, until checked
-        pending_effects: tuple[frozenset[Atom], frozenset[Atom], frozenset[str]] | None = None
+        pending_effects: BoundEffects | None = None
         blame_skill = False
         index = 0
         while True:
@@ -685,9 +687,8 @@ class Executor:
 
     def _run_operator(self, index: int, step: GroundAction, binding: dict[str, str],
                       state: frozenset[Atom], log: ExecutionLog,
-                      effects: tuple[frozenset[Atom], frozenset[Atom], frozenset[str]]
-                      | None = None, expected: frozenset[Atom] = frozenset()
-                      ) -> OperatorOutcome:
+                      effects: BoundEffects | None = None,
+                      expected: frozenset[Atom] = frozenset()) -> OperatorOutcome:
         skill = self.skills[step.name]
         layout = skill.layout
         policy = skill.policy
