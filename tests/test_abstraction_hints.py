@@ -19,9 +19,12 @@ from bop_core.errors import AbstractionError, DemonstrationError
 from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
 
 
-def yard_graph(pallets: list[str], places: list[str], start: list[str]
-               ) -> tuple[TransitionGraph, EntityHints]:
-    """Reachable states ``(forklift place, pallet positions)``, 'F' = on the forks."""
+def yard_graph(pallets: list[str], places: list[str], start: list[str], *,
+               operator: bool = False) -> tuple[TransitionGraph, EntityHints]:
+    """Reachable states ``(forklift place, pallet positions)``, 'F' = on the forks; the
+    forklift starts at ``places[0]``. With ``operator`` only the navigations a forklift
+    operator shows: with empty forks to a place where a pallet stands, loaded to any place
+    (the augmented demonstrations of the forklift plugin)."""
     first = (places[0], tuple(start))
     index = {first: 0}
     edges: dict[tuple[int, str, int], tuple[str, ...]] = {}
@@ -29,7 +32,8 @@ def yard_graph(pallets: list[str], places: list[str], start: list[str]
     while queue:
         state = queue.pop(0)
         at, positions = state
-        moves = [("navigate", (p, positions), (p, at)) for p in places if p != at]
+        moves = [("navigate", (p, positions), (p, at)) for p in places
+                 if p != at and (not operator or "F" in positions or p in positions)]
         if "F" not in positions:
             moves += [("load_pallet", (at, positions[:i] + ("F",) + positions[i + 1:]),
                        (pallets[i], at)) for i, p in enumerate(positions) if p == at]
@@ -155,3 +159,72 @@ def test_typed_hints_fix_parameter_types_and_learn_the_yard():
                     assert [kinds[x] for x in atom.args] == [kinds[x] for x in other.args]
     with pytest.raises(AbstractionError, match="every entity one label"):
         EntityHints(entities=("a", "b"), types={"a": "pallet"})
+
+
+def _yard_step(state: tuple[str, tuple[str, ...]], pallets: list[str], step
+               ) -> tuple[str, tuple[str, ...]]:
+    """One plan step in the true yard semantics (AssertionError where it does not apply)."""
+    at, positions = state
+    if step.name == "navigate":
+        target, source = step.args
+        assert source == at, step
+        return target, positions
+    pallet, place = step.args
+    i = pallets.index(pallet)
+    assert place == at, step
+    if step.name == "load_pallet":
+        assert positions[i] == at and "F" not in positions, f"{step}: forks hold {positions}"
+        return at, positions[:i] + ("F",) + positions[i + 1:]
+    assert positions[i] == "F" and at not in positions, step
+    return at, positions[:i] + (at,) + positions[i + 1:]
+
+
+def test_operator_walks_teach_that_the_forks_hold_one_pallet_and_plan_all_eight_steps():
+    """Paper 5.2.2 from a partial graph of operator-like skills (no two-pallet task shown):
+    the loaded forklift also drives up to a waiting pallet, so the learned load needs empty
+    forks and the plan from zone 2 moves the pallets one after the other."""
+    from bop_core.planning.fast_downward import FastDownwardPlanner
+    from bop_core.planning.problems import problem_from_atoms
+
+    pallets, places = ["a", "b"], ["z2", "sa", "sb", "z1"]
+    graph, hints = yard_graph(pallets, places, ["sa", "sb"], operator=True)
+    typed = hints.model_copy(update={"types": {**dict.fromkeys(pallets, "pallet"),
+                                               **dict.fromkeys(places, "place")}})
+    abstraction = ASPAbstractionSolver(threads=2).solve([graph], time_limit_s=60,
+                                                        assume_complete=False,
+                                                        hints={"yard": typed})
+    states = abstraction.node_states["yard"]
+    goal_node = next(e.target for e in graph.edges  # pallets in the zones, forklift at z2
+                     if e.label == "unload_pallet" and hints.edges[edge_key(*e.key)][1] == "z2"
+                     and _goal_reached(graph, hints, e.target))
+    plan = FastDownwardPlanner().plan(abstraction.domain, problem_from_atoms(
+        abstraction.domain, sorted(abstraction.objects), states[0], states[goal_node]))
+    assert len(plan.steps) == 8, plan.steps
+    state = ("z2", ("sa", "sb"))
+    for step in plan.steps:
+        state = _yard_step(state, pallets, step)
+    assert state[1] == ("z1", "z2")
+
+
+def _goal_reached(graph: TransitionGraph, hints: EntityHints, node: int) -> bool:
+    """Whether ``node`` has pallet a in z1 and b in z2: its walk from node 0 says so."""
+    import networkx as nx
+
+    walks = nx.DiGraph()
+    for e in graph.edges:
+        walks.add_edge(e.source, e.target, entities=hints.edges[edge_key(*e.key)],
+                       label=e.label)
+    path = nx.shortest_path(walks, 0, node)
+    state = ("z2", ("sa", "sb"))
+    for u, v in zip(path, path[1:], strict=False):
+        data = walks.edges[u, v]
+        state = _yard_step(state, ["a", "b"], _Step(data["label"], data["entities"]))
+    return state == ("z2", ("z1", "z2"))
+
+
+class _Step:
+    def __init__(self, action: str, args: tuple[str, ...]):
+        self.name, self.args = action, tuple(args)
+
+    def __repr__(self) -> str:
+        return f"({self.name} {' '.join(self.args)})"

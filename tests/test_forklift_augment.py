@@ -74,6 +74,8 @@ def test_navigation_is_projected_at_its_target_and_at_its_source(episode, platfo
     check_like_source(to_zone, nav)
     assert to_zone.metadata["entities"] == ["zone_2", "site_pallet_b"]
     assert "(forklift_at zone_2)" in to_zone.end.ground_truth["state"]
+    # it starts where the source started, at a place (a re-based start would be at none)
+    assert "(forklift_at site_pallet_b)" in to_zone.start.ground_truth["state"]
     from_zone = platform.project(nav, "site_pallet_b", "zone_1")
     assert from_zone.metadata["entities"] == ["site_pallet_a", "zone_1"]
     assert "(forklift_at zone_1)" in from_zone.start.ground_truth["state"]
@@ -100,3 +102,18 @@ def test_augment_demonstrations_tries_every_entity_of_the_kind(episode):
     kept, dropped = augment_demonstrations([load])
     assert dropped == []
     assert [d.id for d in kept] == ["load_pallet_e000+pallet_b"]
+
+
+def test_a_loaded_navigation_is_also_projected_onto_a_place_where_a_pallet_stands(episode):
+    """The graph must show a loaded forklift in front of a waiting pallet, or nothing tells
+    the ASP that the forks hold one pallet at a time (the long-horizon plan would load
+    pallet_b on top of pallet_a)."""
+    loaded_nav = episode["navigate_e000b"]
+    assert loaded_nav.metadata["carried"] == ["pallet_a"]
+    kept, dropped = augment_demonstrations([loaded_nav])
+    by_place = {d.metadata["entities"][0]: d for d in kept}
+    assert "zone_2" in by_place, dropped  # pallet_b stands in zone_2
+    end = by_place["zone_2"].end.ground_truth["state"]
+    assert {"(forklift_at zone_2)", "(loaded_pallet pallet_a)", "(at pallet_b zone_2)"} <= set(end)
+    waiting = by_place["zone_2"].observations["pose.pallet_b"]
+    np.testing.assert_allclose(waiting[-1, :3], waiting[0, :3], atol=1e-3)  # not pushed

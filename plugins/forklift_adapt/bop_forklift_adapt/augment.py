@@ -4,9 +4,11 @@
 the demonstration's ``metadata["entities"]`` and a target entity of the same kind:
 
 - ``navigate`` ``[target place, source place]`` (K = 2): projecting the *target* place
-  remaps the start and goal vehicle poses from the place it drove to onto another place
-  with :func:`bop_core.augmentation.navigation_endpoints` (when the remapped start is not
-  drivable the vehicle starts where the source started); projecting the *source* place
+  remaps the goal vehicle pose from the place it drove to onto another place with
+  :func:`bop_core.augmentation.navigation_endpoints`; the vehicle starts where the source
+  started (its ``robot_start``: a start re-based with the goal lands at no place, and the
+  graph would gain start states without ``forklift_at`` that no plan can reach);
+  projecting the *source* place
   re-bases the start onto another place and keeps the goal (a loaded navigation can
   only start at a free place: the forklift just loaded there). The Hybrid A* planner
   connects them and the base controller drives it.
@@ -163,27 +165,19 @@ def _finish(recorder: SkillRecorder, source: Demonstration, target: str, source_
     return recorder.finish(f"{source.id}+{suffix or target}", meta, truth)
 
 
-def _drive(demo: Demonstration, cfg: SimulatorConfig, starts: list[Planar], goal: Planar,
+def _drive(demo: Demonstration, cfg: SimulatorConfig, begin: Planar, goal: Planar,
            ignore: tuple[str, ...]) -> tuple[SkillRecorder, Planar]:
-    """Drive from the first drivable start to ``goal``; the recorder and the start used."""
+    """Drive from vehicle pose ``begin`` to ``goal``; the recorder and the start used."""
     lift = float(demo.metadata.get("lift", 0.0))
-    last_error: ControlError | None = None
-    for begin in starts:
-        sim = replay_simulator(demo, cfg, begin, float(_row(demo, "forks", 0)[1]))
-        recorder = SkillRecorder(sim, "navigate")
-        try:
-            goal_tip = compose(goal, (cfg.forks.tip_x, 0.0, 0.0))
-            result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
-                                          on_period=recorder.navigation_recorder(goal_tip,
-                                                                                 lift),
-                                          tolerance=(0.25, 0.12))
-        except ControlError as exc:
-            last_error = exc
-            continue
-        if result.reached:
-            return recorder, begin
-        last_error = ControlError(f"navigation ended {result.error} off the goal")
-    raise ControlError(str(last_error))
+    sim = replay_simulator(demo, cfg, begin, float(_row(demo, "forks", 0)[1]))
+    recorder = SkillRecorder(sim, "navigate")
+    goal_tip = compose(goal, (cfg.forks.tip_x, 0.0, 0.0))
+    result = navigate_with_run_in(sim, goal, ignore=ignore, lift=lift,
+                                  on_period=recorder.navigation_recorder(goal_tip, lift),
+                                  tolerance=(0.25, 0.12))
+    if not result.reached:
+        raise ControlError(f"navigation ended {result.error} off the goal")
+    return recorder, begin
 
 
 def project_navigation(demo: Demonstration, target_place: str,
@@ -197,13 +191,13 @@ def project_navigation(demo: Demonstration, target_place: str,
                             f"{sorted(places)}; got {destination!r} -> {target_place!r}")
     start = tuple(demo.metadata["start_vehicle"])
     goal = tuple(demo.metadata["goal_vehicle"])
-    remapped, goal_pose = navigation_endpoints(
+    _, goal_pose = navigation_endpoints(
         pose_of_planar(start), pose_of_planar(goal), pose_of_planar(places[destination].tuple),
-        pose_of_planar(places[target_place].tuple))
+        pose_of_planar(places[target_place].tuple), robot_start=pose_of_planar(start))
     goal_planar = planar_of_matrix(goal_pose.as_matrix())
     try:
-        recorder, begin = _drive(demo, cfg, [planar_of_matrix(remapped.as_matrix()), start],
-                                 goal_planar, tuple(demo.metadata.get("carried", [])))
+        recorder, begin = _drive(demo, cfg, start, goal_planar,
+                                 tuple(demo.metadata.get("carried", [])))
     except ControlError as exc:
         raise ControlError(f"projecting {demo.id!r} onto {target_place!r}: {exc}") from exc
     return _finish(recorder, demo, target_place, destination, [target_place, source_place],
@@ -236,7 +230,7 @@ def project_navigation_source(demo: Demonstration, new_source: str,
         pose_of_planar(places[new_source].tuple), target_goal=pose_of_planar(goal))
     begin = planar_of_matrix(remapped.as_matrix())
     try:
-        recorder, begin = _drive(demo, cfg, [begin], goal, carried)
+        recorder, begin = _drive(demo, cfg, begin, goal, carried)
     except ControlError as exc:
         raise ControlError(f"projecting the start of {demo.id!r} onto {new_source!r}: "
                            f"{exc}") from exc
@@ -475,7 +469,12 @@ def _projection_options(demo: Demonstration, include_truck: bool) -> tuple[str, 
     drop_offs = [p for p in ground + (sorted(slots) if include_truck else [])
                  if p not in standing]
     if skill == "navigate":
-        options = drop_offs if demo.metadata.get("carried") else sorted(standing)
+        if demo.metadata.get("carried"):
+            # loaded, also up to a place where a pallet stands: the graph then shows a state
+            # in which a pallet waits but cannot be loaded (the forks hold one at a time)
+            options = drop_offs + sorted(p for p in ground if p in standing)
+        else:
+            options = sorted(standing)
         return entities[0], [p for p in options if p not in entities]
     if skill == "load_pallet":
         return entities[0], [p for p in standing.values() if p != entities[0]]
@@ -487,12 +486,14 @@ def augment_demonstrations(demos: list[Demonstration], include_truck: bool = Fal
                            ) -> tuple[list[Demonstration], list[str]]:
     """Project every demonstration onto every other pallet / place of its kind.
 
-    Navigation's target place goes to every other place of the same kind (places with a
-    pallet when the forks are empty, free places when loaded); loads onto every other
-    pallet standing at a place; unloads onto every other free ground place (and truck
-    slots with ``include_truck``). Only projections whose execution succeeds (navigation
-    reached, strong load/unload) are kept. Returns the new demonstrations and one line
-    per dropped projection.
+    Navigation's target place goes to every other place it can drive up to (places with a
+    pallet when the forks are empty; when loaded, free drop-offs and the ground places
+    where a pallet stands: the unload approach there holds the carried pallet
+    ``ClassicalParams.standoff`` before the place, clear of the pallet standing there);
+    loads onto every other pallet standing at a place; unloads onto every other free
+    ground place (and truck slots with ``include_truck``). Only projections whose
+    execution succeeds (navigation reached, strong load/unload) are kept. Returns the new
+    demonstrations and one line per dropped projection.
     """
     kept: list[Demonstration] = []
     dropped: list[str] = []

@@ -211,9 +211,10 @@ class LongHorizonResult(BaseModel):
 def long_horizon_truths(learned: LearnedForklift, targets: Sequence[str] = ("zone_1", "zone_2")
                         ) -> tuple[frozenset[str], frozenset[str]]:
     """Start: every pallet at its site and the forklift at another place (the training
-    snapshot the user picks; a place other than the first pallet's site when one was
-    observed, so the task needs all eight operators); goal: the k-th pallet at
-    ``targets[k]``, the forklift at the last target."""
+    snapshot the user picks; a place that is no pallet's site when one was observed, so
+    the task needs all eight operators of paper 5.2.2: from a site the first navigate is
+    already done); goal: the k-th pallet at ``targets[k]``, the forklift at the last
+    target."""
     import networkx as nx
 
     graph = learned.asp_graph
@@ -233,8 +234,8 @@ def long_horizon_truths(learned: LearnedForklift, targets: Sequence[str] = ("zon
             if sites <= truth and len(truth) == len(sites) + 1 and \
                     any(a.startswith("(forklift_at ") for a in truth):
                 # prefer snapshots the demonstrations connect to the goal, then the forklift
-                # away from the first pallet (all eight operators needed)
-                away = f"(forklift_at site_{pallets[0]})" not in truth
+                # at no pallet's site (all eight operators needed)
+                away = not any(f"(forklift_at site_{p})" in truth for p in pallets)
                 starts.append((n not in reaching, not away, sorted(truth), truth))
     start = min(starts)[3] if starts else frozenset(
         sites | {f"(forklift_at site_{pallets[0]})"})
