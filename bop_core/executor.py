@@ -73,7 +73,13 @@ from bop_core.oracle import (
 from bop_core.planning.model import Atom, Domain, GroundAction, Plan, State
 from bop_core.planning.pddl_io import check_state
 from bop_core.planning.problems import problem_from_atoms
-from bop_core.skills.anchored import decode_policy_action
+from bop_core.skills.anchored import (
+    STILL_ADVANCE,
+    anchored_advance,
+    decode_policy_action,
+    held_line,
+    sent_target,
+)
 
 FailedModule = Literal["perception", "grounding", "planning", "skill", "platform"]
 LOG_FILE = "execution.jsonl"
@@ -223,6 +229,12 @@ class ExecutorConfig(BaseModel):
     #: operator's step limit (a load whose predictor fired before the pallet was lifted
     #: goes on lifting instead of driving off without it)
     confirm_effects: bool = True
+    #: an anchored phase hands over to the next one only once the motion it began has
+    #: ended: a firing waits while the advance along the anchor's x axis still goes the
+    #: way the phase's first advance of at least ``STILL_ADVANCE`` went, by at least that
+    #: much (a forklift's place phase that fired while the pallet still travelled 3 cm per
+    #: period set it down 10 cm short); standing still or moving back hands over
+    handover_at_rest: bool = False
 
 
 class OperatorOutcome(BaseModel):
@@ -721,6 +733,9 @@ class Executor:
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
         limit_s = self.config.operator_time_limit_s
+        last_target: np.ndarray | None = None  # world (x, y, yaw) of the last sent target
+        hold: tuple[int | None, tuple[float, float]] | None = None  # (phase, held line)
+        heading: tuple[int | None, float] | None = None  # (phase, sign of its motion)
         while True:
             if steps >= self.config.operator_step_limit or (
                     limit_s is not None and time.perf_counter() - started > limit_s):
@@ -736,9 +751,29 @@ class Executor:
                     full = expand_action(view, reduced)
                 else:
                     frames = scene.frames(view)
+                    if view.anchor_hold_pose and (hold is None or hold[0] != phase):
+                        # the line the previous phase left the target on (else where the
+                        # controlled frame stands now)
+                        start = last_target if last_target is not None else \
+                            sent_target(view, np.zeros(view.action_size), frames.ee)
+                        hold = (phase, held_line(view, start, frames.ee, frames.anchor,
+                                                 frames.held))
                     full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
-                                                frames.height_anchor, frames.held)
+                                                frames.height_anchor, frames.held,
+                                                hold=hold[1] if view.anchor_hold_pose else None)
                 sent, clamped = self._clamp(full, view.reference_level)
+                moving = False
+                if view.action_anchor is not None and view.reference_level is None:
+                    last_target = sent_target(view, sent, frames.ee)
+                    advance = anchored_advance(view, sent, frames.ee, frames.anchor,
+                                               frames.held)
+                    if (heading is None or heading[0] != phase) and \
+                            abs(advance) >= STILL_ADVANCE:
+                        heading = (phase, math.copysign(1.0, advance))
+                    moving = heading is not None and heading[0] == phase and \
+                        advance * heading[1] >= STILL_ADVANCE
+                if hasattr(policy, "handover_blocked"):
+                    policy.handover_blocked = self.config.handover_at_rest and moving
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:

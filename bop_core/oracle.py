@@ -62,7 +62,10 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
 #: (so layouts saved before they existed keep their fingerprint).
 OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
                    "anchor_relative_pose": False, "anchor_stop_line": False,
-                   "phase_anchors": []}
+                   "anchor_hold_pose": False, "phase_anchors": []}
+#: :class:`PhaseAnchor` fields added later, left out of each phase's entry in the
+#: fingerprint while they hold their default.
+PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False}
 
 
 class PhaseAnchor(BaseModel):
@@ -70,8 +73,9 @@ class PhaseAnchor(BaseModel):
     (:mod:`bop_core.skills.anchored`; ``None`` in an unanchored layout), the entity it
     steers while holding one, the entity its height is measured from, and the platform
     reference level of its actions (:mod:`bop_core.reference_levels`; a goal level keeps
-    the absolute anchored ``x``), and whether its lateral and heading entries are changes
-    (``anchor_relative_pose``)."""
+    the absolute anchored ``x``), whether its lateral and heading entries are changes
+    (``anchor_relative_pose``) and whether the executor holds them where the previous
+    phase left the target (``anchor_hold_pose``)."""
 
     model_config = ConfigDict(frozen=True)
     action_anchor: str | None = None
@@ -80,6 +84,7 @@ class PhaseAnchor(BaseModel):
     reference_level: str | None = None
     anchor_x_absolute: bool = False
     anchor_relative_pose: bool = False
+    anchor_hold_pose: bool = False
 
 
 def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
@@ -93,6 +98,11 @@ def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
     for key, default in OPTIONAL_FIELDS.items():
         if key in out and out[key] == default:
             out.pop(key)
+    if out.get("phase_anchors"):
+        out["phase_anchors"] = [
+            {k: v for k, v in phase.items()
+             if not (k in PHASE_OPTIONAL_FIELDS and v == PHASE_OPTIONAL_FIELDS[k])}
+            for phase in out["phase_anchors"]]
     return out
 
 
@@ -169,6 +179,10 @@ class ObservationLayout(BaseModel):
     #: (its last entry), and the executor never advances past it
     #: (:mod:`bop_core.skills.anchored`, "Stop line").
     anchor_stop_line: bool = False
+    #: The executor holds the lateral and heading target where the previous phase left it
+    #: (the demonstrations keep them constant within the phase; :mod:`bop_core.skills.
+    #: anchored`, "Held line"); the policy's lateral and heading entries are ignored.
+    anchor_hold_pose: bool = False
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.
@@ -233,6 +247,9 @@ class ObservationLayout(BaseModel):
                                  "anchor_height_dim is set")
         if self.anchor_x_absolute and self.action_anchor is None:
             raise ValueError("anchor_x_absolute needs an action anchor")
+        if self.anchor_hold_pose and (self.action_anchor is None or self.anchor_x_absolute):
+            raise ValueError("anchor_hold_pose needs an action anchor and incremental x "
+                             "(a goal is not held)")
         if self.anchor_stop_line and self.action_anchor is None:
             raise ValueError("anchor_stop_line needs an action anchor")
         if self.action_names and len(self.action_names) != self.action_size:

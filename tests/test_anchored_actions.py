@@ -304,3 +304,69 @@ def test_motion_stops_with_an_anchor_that_rides_along_count_the_advances_to_come
     along = np.full(5, 0.9)  # the pallet on the forks: the tip does not move in its frame
     advance = np.array([-0.03, -0.03, -0.03, 0.0, 0.0])
     np.testing.assert_allclose(motion_stops(along, advance), [0.81, 0.84, 0.87, 0.9, 0.9])
+
+
+# -- held line ----------------------------------------------------------------------------
+def test_a_retract_that_keeps_its_line_in_every_demonstration_holds_it():
+    from bop_core.skills.anchored import choose_phase_anchors, held_line, sent_target
+
+    demos = [_unload(0.2, 0.03), _unload(-0.15, -0.04), _unload(0.1, 0.01)]
+    lay = layout().model_copy(update={"operator": "unload", "parameters": ("?p", "?l"),
+                                      "entities": ("?p", "?l"), "action_anchor": "?l",
+                                      "held_entity": "?p", "fields": (),
+                                      "observation_size": 0})
+    ranges = [[(0, 40), (40, 70)]] * 3
+    config = AnchoredActions(enabled=True, hold_pose=True)
+    phases = choose_phase_anchors(lay, [d for d, _ in demos], ranges, config,
+                                  [a for _, a in demos])
+    # placing steers (its line changes within each demonstration); the retract's line is
+    # constant within each one (3, -4, 1 cm off the place line) and differs between them
+    assert [p.anchor_hold_pose for p in phases] == [False, True]
+    off = choose_phase_anchors(lay, [d for d, _ in demos], ranges,
+                               AnchoredActions(enabled=True), [a for _, a in demos])
+    assert not any(p.anchor_hold_pose for p in off)
+    retract = lay.model_copy(update={"phase_anchors": tuple(phases)}).for_phase(1)
+    place, ee = planar(6.0, 0.0, 0.0), planar(4.9, 0.05, 0.02)
+    # the previous phase sent the forks to 5 cm left of the place line, heading 0.02 rad
+    last = sent_target(retract, np.zeros(4), ee)
+    hold = held_line(retract, last, ee, place)
+    assert hold == pytest.approx((0.05, 0.02))
+    # whatever lateral and heading the policy asks for, the held line is what is sent
+    wild = np.array([-0.05, 0.3, math.cos(0.5), math.sin(0.5), 0.0])
+    sent = decode_policy_action(retract, wild, ee, place, hold=hold)
+    # 5 cm back along the place's x axis, on the held line: (-1.1 - 0.05, 0.05, 0.02)
+    expected = planar_poses(np.linalg.inv(ee) @ place @ planar(-1.15, 0.05, 0.02))[0]
+    np.testing.assert_allclose(sent, [*expected, 0.0], atol=1e-9)
+    assert abs(sent[1]) < 2e-3 and abs(sent[2]) < 1e-9  # straight back where it stands
+    with pytest.raises(OracleError, match="holds its line"):
+        decode_policy_action(retract, wild, ee, place)
+    with pytest.raises(ValueError, match="anchor_hold_pose"):
+        ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_hold_pose": True})
+
+
+def test_layouts_saved_before_the_held_line_keep_their_fingerprint():
+    from bop_core.oracle import PhaseAnchor
+
+    phased = layout().model_copy(update={"phase_anchors": (PhaseAnchor(action_anchor="?a"),)})
+    data = phased.model_dump(mode="json")
+    data.pop("anchor_hold_pose")
+    for phase in data["phase_anchors"]:
+        phase.pop("anchor_hold_pose")
+    assert ObservationLayout.model_validate(data).fingerprint == phased.fingerprint
+    held = phased.model_copy(update={"phase_anchors": (
+        PhaseAnchor(action_anchor="?a", anchor_hold_pose=True),)})
+    assert held.fingerprint != phased.fingerprint
+
+
+def test_anchored_advance_is_the_decoded_motion_along_the_anchor_axis():
+    from bop_core.skills.anchored import anchored_advance
+
+    lay = layout().model_copy(update={"anchor_stop_line": True})
+    anchor, tip = planar(5.0, -2.0, 0.4), None
+    tip = anchor @ planar(-1.8, 0.03, 0.05)
+    vec = np.array([0.2, 0.03, math.cos(0.05), math.sin(0.05), 0.0, -1.75])
+    sent = decode_policy_action(lay, vec, tip, anchor)
+    assert anchored_advance(lay, sent, tip, anchor) == pytest.approx(0.05)  # to the stop
+    at_line = anchor @ planar(-1.75, 0.03, 0.05)
+    assert anchored_advance(lay, decode_policy_action(lay, vec, at_line, anchor), at_line,
+                            anchor) == pytest.approx(0.0, abs=1e-9)

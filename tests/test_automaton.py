@@ -120,6 +120,21 @@ def test_resume_keeps_the_last_phase_running_but_not_a_timed_out_one():
     assert automaton.done, "a time-out is not resumed"
 
 
+def test_a_phase_that_fires_while_still_moving_hands_over_once_at_rest():
+    """``handover_blocked`` (the executor: the advance under way is not yet at rest) holds
+    an earlier phase's firing; the last phase is not affected (effects decide there)."""
+    automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0]), RecordingTermination(2)),
+                                SkillPhase(ConstantPolicy([2.0]), RecordingTermination(1))])
+    moving = [False, True, True, False, True]  # it fires from step 2 on, at rest at step 4
+    for still_moving in moving:
+        automaton.select_action(np.zeros(1))
+        automaton.handover_blocked = still_moving
+        automaton.termination()
+    events = [(i.phase, i.event) for i in automaton.step_log]
+    assert events == [(0, "running"), (0, "held"), (0, "held"), (0, "advanced"), (1, "done")]
+    assert automaton.done, "the last phase finishes even while blocked"
+
+
 def test_without_a_history_the_automaton_uses_its_own_record():
     beta = RecordingTermination(2)
     automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0, 1.0]), beta)])

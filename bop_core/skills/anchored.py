@@ -65,6 +65,18 @@ whose lateral and heading targets are much more constant as *changes* from the c
 pose than as absolute values (a retract holds whatever line it is on) encodes them that
 way (``anchor_relative_pose``). The executor decodes each step with its phase's
 entry, and each phase's sub-policy is trained on the demonstrations encoded as it acts.
+
+Held line (``AnchoredActions.hold_pose``, ``PhaseAnchor.anchor_hold_pose``). A later phase
+whose lateral and heading targets stay constant within every demonstration while they
+differ between demonstrations (a retract backs out on whatever line the forks stand on:
+within 5 mm of it in each forklift demonstration, spread 4.7 cm over them) asks the
+network for a value only the previous phase knows exactly; predicted, its error of a few
+centimetres moved the side shift while the tines were still in the pockets. Such a phase
+(within-demonstration spread at most :data:`HOLD_SPREAD_RATIO` of the overall spread,
+lateral and heading) holds them: the executor keeps the lateral and heading of the
+target the previous phase last sent, in the new phase's anchor frame
+(:func:`held_line`), and the policy's lateral and heading entries are ignored
+(:func:`decode_policy_action` with ``hold``); its advance and stop line still drive.
 """
 
 from __future__ import annotations
@@ -86,6 +98,9 @@ STOP_LINE_NAME = "stop_x_anchor"
 #: An advance smaller than this (m per control period) counts as standing still when the
 #: stop line's labels are computed (:func:`motion_stops`).
 STILL_ADVANCE = 2e-3
+#: A later phase holds its line when the mean within-demonstration standard deviation of
+#: its lateral and heading targets is at most this fraction of their overall one.
+HOLD_SPREAD_RATIO = 0.25
 
 
 class AnchoredActions(BaseModel):
@@ -107,6 +122,9 @@ class AnchoredActions(BaseModel):
     entity, height anchor and absolute or relative pose targets
     (:func:`choose_phase_anchors`). ``stop_line``: the policy also predicts where the
     motion under way ends, and the executor never advances past it (module docstring).
+    ``hold_pose``: with ``per_phase``, a later phase that keeps its lateral and heading
+    targets constant in every demonstration holds them where the previous phase left
+    the target ("Held line").
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -121,6 +139,7 @@ class AnchoredActions(BaseModel):
     goal_levels: tuple[str, ...] = ()
     per_phase: bool = False
     stop_line: bool = False
+    hold_pose: bool = False
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -260,12 +279,49 @@ def _heights(layout, height_anchor: np.ndarray | None, count: int) -> np.ndarray
     return np.broadcast_to(heights, (count,)) if len(heights) == 1 else heights
 
 
+def held_line(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+              held: np.ndarray | None = None) -> tuple[float, float]:
+    """``(y_A, heading_A)`` (m, rad) a held-line phase of ``layout`` keeps: those of the
+    controlled frame at the end-effector target ``ee_target`` (a planar ``(x, y, yaw)`` in
+    the world, what the previous step sent), in ``layout``'s anchor frame, with the current
+    end-effector, anchor and held-entity poses ``(4, 4)`` ("Held line")."""
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    controlled = _controlled(layout, ee_planar, held, 1)
+    target = _compose(np.asarray(ee_target, dtype=float).reshape(1, 3),
+                      _relative(ee_planar, controlled))
+    line = _relative(anchor_planar, target)[0]
+    return float(line[1]), float(line[2])
+
+
+def sent_target(layout, full: np.ndarray, ee: np.ndarray) -> np.ndarray:
+    """The world planar ``(x, y, yaw)`` of the end-effector target a control reference
+    ``full`` (``(action_size,)``) asks for from end-effector pose ``ee`` ``(4, 4)``."""
+    pose = np.asarray(full, dtype=float)[list(layout.anchor_pose_dims)].reshape(1, 3)
+    return _compose(planar_poses(ee), pose)[0]
+
+
+def anchored_advance(layout, full: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                     held: np.ndarray | None = None) -> float:
+    """How far (m) a control reference ``full`` moves the controlled frame along the
+    anchor's x axis, at the current end-effector, anchor and held-entity poses ``(4, 4)``
+    (the advance :func:`decode_policy_action` decoded, after any stop-line clip)."""
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    controlled = _controlled(layout, ee_planar, held, 1)
+    offset = _relative(ee_planar, controlled)
+    target = _compose(sent_target(layout, full, ee).reshape(1, 3), offset)
+    return float(_relative(anchor_planar, target)[0, 0] - _relative(anchor_planar,
+                                                                   controlled)[0, 0])
+
+
 def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
                          height_anchor: np.ndarray | None = None,
-                         held: np.ndarray | None = None) -> np.ndarray:
+                         held: np.ndarray | None = None,
+                         hold: tuple[float, float] | None = None) -> np.ndarray:
     """The full control reference ``(action_size,)`` for one policy output (inverse of
     :func:`policy_targets` at the current end-effector and anchor poses ``(4, 4)``); the
-    dims the oracle pruned are zero."""
+    dims the oracle pruned are zero. ``hold`` (``(y_A, heading_A)`` from
+    :func:`held_line`) replaces the policy's lateral and heading entries in a layout with
+    ``anchor_hold_pose``; such a layout needs it."""
     vec = np.asarray(vector, dtype=float).reshape(-1)
     if vec.shape != (policy_action_size(layout),):
         raise OracleError(f"operator {layout.operator!r}: anchored policy action has shape "
@@ -285,6 +341,11 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     lateral = vec[1]
     if layout.anchor_relative_pose:
         lateral, heading = lateral + now[1], heading + now[2]
+    if layout.anchor_hold_pose:
+        if hold is None:
+            raise OracleError(f"operator {layout.operator!r}: this phase holds its line; "
+                              "pass hold=held_line(...) from the previous target")
+        lateral, heading = hold
     target = _compose(anchor_planar, np.array([[along + advance, lateral, heading]]))
     ee_target = _compose(target, _relative(controlled, ee_planar))
     ee_frame = _relative(ee_planar, ee_target)[0]
@@ -383,9 +444,9 @@ def choose_height_anchor(operator: str, entities: Sequence[str],
                       "demonstrations; none can anchor the height (set height_dim=None)")
 
 
-def _spread(layout, parts, actions) -> np.ndarray:
-    """Standard deviations of the lateral target (m) and heading (rad) of ``layout`` over
-    the phase samples ``parts`` with their control references ``actions``."""
+def _phase_targets(layout, parts, actions) -> list[np.ndarray]:
+    """``policy_targets`` of each non-empty phase sample of ``parts`` (with its control
+    references ``actions``)."""
     rows = []
     for (ee, stacks), acts in zip(parts, actions, strict=True):
         if len(acts) == 0:
@@ -393,10 +454,31 @@ def _spread(layout, parts, actions) -> np.ndarray:
         held = stacks[layout.held_entity] if layout.held_entity else None
         height = stacks[layout.height_anchor] if layout.height_anchor else None
         rows.append(policy_targets(layout, acts, ee, stacks[layout.action_anchor], height, held))
+    return rows
+
+
+def _lateral_heading(targets: np.ndarray) -> np.ndarray:
+    return np.stack([targets[:, 1], np.arctan2(targets[:, 3], targets[:, 2])], axis=1)
+
+
+def _spread(layout, parts, actions) -> np.ndarray:
+    """Standard deviations of the lateral target (m) and heading (rad) of ``layout`` over
+    the phase samples ``parts`` with their control references ``actions``."""
+    rows = _phase_targets(layout, parts, actions)
     if not rows:
         return np.zeros(2)
-    targets = np.concatenate(rows)
-    return np.array([targets[:, 1].std(), np.arctan2(targets[:, 3], targets[:, 2]).std()])
+    return _lateral_heading(np.concatenate(rows)).std(axis=0)
+
+
+def _within_spread(layout, parts, actions) -> np.ndarray:
+    """Mean over demonstrations (weighted by samples) of the lateral (m) and heading (rad)
+    standard deviations within each one."""
+    rows = _phase_targets(layout, parts, actions)
+    if not rows:
+        return np.full(2, np.inf)
+    weights = np.array([len(r) for r in rows], dtype=float)
+    spreads = np.stack([_lateral_heading(r).std(axis=0) for r in rows])
+    return (weights[:, None] * spreads).sum(axis=0) / weights.sum()
 
 
 def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
@@ -451,5 +533,8 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                                acts)
             if np.all(relative <= 0.5 * absolute):
                 phase = phase.model_copy(update={"anchor_relative_pose": True})
+            if config.hold_pose and j > 0 and not phase.anchor_x_absolute and \
+                    np.all(_within_spread(view, parts, acts) <= HOLD_SPREAD_RATIO * absolute):
+                phase = phase.model_copy(update={"anchor_hold_pose": True})
         phases.append(phase)
     return phases

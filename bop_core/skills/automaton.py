@@ -104,7 +104,8 @@ class AutomatonStepInfo(BaseModel):
     """What happened at one step, for logging: ``event`` is ``running`` (no termination
     evaluated yet or below threshold), ``advanced`` (moved to the next phase), ``done``
     (last phase terminated), ``resumed`` (it fired, but :meth:`SkillAutomaton.resume`
-    kept it running) or ``timed_out`` (a phase reached ``max_steps``)."""
+    kept it running), ``held`` (an earlier phase fired while the motion under way had not
+    come to rest: ``handover_blocked``) or ``timed_out`` (a phase reached ``max_steps``)."""
 
     step: int
     phase: int
@@ -112,7 +113,8 @@ class AutomatonStepInfo(BaseModel):
     phase_step: int
     probability: float | None = None
     threshold: float
-    event: Literal["running", "advanced", "done", "resumed", "timed_out"] = "running"
+    event: Literal["running", "advanced", "done", "resumed", "held",
+                   "timed_out"] = "running"
 
 
 class PhaseManifest(BaseModel):
@@ -160,6 +162,10 @@ class SkillAutomaton:
                                   "termination (the SkillPolicy protocol)")
         self.phases = list(phases)
         self.step_log: list[AutomatonStepInfo] = []
+        #: set by the executor before each ``termination``: a phase that fires then is
+        #: ``held`` instead of handing over (it still moves; ``ExecutorConfig.
+        #: handover_at_rest``); the last phase is not affected
+        self.handover_blocked = False
         self.reset()
 
     # -- state -------------------------------------------------------------------------
@@ -252,6 +258,10 @@ class SkillAutomaton:
             if self._phase == len(self.phases) - 1:
                 self._done = True
                 info.event = "done"
+            elif self.handover_blocked:
+                info.event = "held"  # fired while still moving: hand over once at rest
+                if steps >= phase.max_steps:
+                    self._time_out()
             else:
                 info.event = "advanced"
                 self._enter(self._phase + 1)

@@ -49,12 +49,7 @@ class TrueStateEvaluator:
 
         self._platform = platform
         self._truth = symbolic_state
-        graph = learned.asp_graph
-        states = learned.abstraction.node_states[graph.name]
-        self._table: dict[frozenset[str], frozenset[Atom]] = {}
-        for node_id, valuation in states.items():
-            for truth in node_truths(graph, node_id):
-                self._table[truth] = valuation
+        self._table = learned.valuation_table()
         self._known = set(self._table.values())
         self.last_truth: frozenset[str] | None = None
 
@@ -108,14 +103,22 @@ class CycleTrial(BaseModel):
     failed_module: str | None = None
 
 
+def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
+    """The forklift's executor settings: ``step_limit`` control periods per operator, two
+    replans, and phases that hand over only at rest (``handover_at_rest``: the unload's
+    place phase ends once the pallet has stopped moving, not while it still travels)."""
+    return ExecutorConfig(**{"operator_step_limit": step_limit, "max_replans": 2,
+                             "log_observations": False, "handover_at_rest": True,
+                             **overrides})
+
+
 def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Executor:
     return Executor(platform, learned.library.domain, skills,
                     learned.library.manifest.entity_labels,
                     state_evaluator=TrueStateEvaluator(platform, learned),
                     relation_evaluators=platform.relation_evaluators()
                     if hasattr(platform, "relation_evaluators") else None,
-                    config=ExecutorConfig(operator_step_limit=step_limit, max_replans=2,
-                                          log_observations=False, exact_goal=True))
+                    config=executor_config(step_limit, exact_goal=True))
 
 
 def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,

@@ -102,10 +102,16 @@ class LearnedForklift:
     def node_state(self, truth: set[str] | frozenset[str]) -> frozenset | None:
         """The learned valuation of the training node whose true state is ``truth``
         (the user picking a training snapshot, paper 4.5.1), or None."""
+        return self.valuation_table().get(frozenset(truth))
+
+    def valuation_table(self) -> dict[frozenset[str], frozenset]:
+        """Every true state a training node shows (simulator atoms) -> that node's learned
+        valuation: what the executor's state evaluators read the simulator through."""
+        table: dict[frozenset[str], frozenset] = {}
         for node_id, state in self.abstraction.node_states[self.asp_graph.name].items():
-            if frozenset(truth) in node_truths(self.asp_graph, node_id):
-                return state
-        return None
+            for truth in node_truths(self.asp_graph, node_id):
+                table.setdefault(truth, state)
+        return table
 
 
 def node_truths(graph: TransitionGraph, node_id: int) -> set[frozenset[str]]:

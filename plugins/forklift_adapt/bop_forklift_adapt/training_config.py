@@ -49,6 +49,11 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   strong / 50 % soft before, 10 % / 80 % with it; forcing the retract's lateral and
   heading targets relative (``anchor_relative_pose``) gave 20 % / 80 %, but the data rule
   does not pick it there (spreads 4.1 cm / 1.0 deg relative against 5.1 cm / 0.65 deg);
+- **held line** (``AnchoredActions.hold_pose``): the unload's retract keeps the lateral
+  and heading target the place phase left (within 5 mm / 0.03 deg of constant in each
+  demonstration, 4.7 cm / 0.6 deg over them). Predicted, the lateral error moved the side
+  shift by up to 7 cm while the tines were still in the pockets (4 of 20 cycles pushed
+  a centre or side block at 1275 N);
 - **stop line** (``AnchoredActions.stop_line``): the policy also predicts where the line
   drive under way ends and never advances past it. The network's advance did not slow
   down at the insertion depth (it predicted 2 cm per period at the stop on its own
@@ -81,11 +86,16 @@ from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 #: (the change points do not place the lift consistently); unload is place | lower +
 #: retract.
 FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
-#: Firing thresholds of single phases (``TrainingConfig.termination_thresholds``): the
-#: unload's place phase sets the pallet down where it ends, and at 0.5 its predictor fired
-#: while the forklift still advanced 3 cm per period (5 of 20 pallets set down 10.0-11.4 cm
-#: off); at 0.85, 20 trials: 60 % / 70 % -> 65 % / 85 % strong / soft.
-PHASE_THRESHOLDS = {"unload_pallet": {0: 0.85}}
+#: Firing thresholds of single phases (``TrainingConfig.termination_thresholds``); none:
+#: every phase fires at 0.5. The unload's place phase sets the pallet down where it ends:
+#: at 0.5 its predictor fired while the forklift still advanced 3 cm per period (5 of 20
+#: pallets set down 10.0-11.4 cm off). 0.85 cured that but fired late: after the set-down
+#: the phase kept steering the pallet it no longer held, and the side shift pushed a block
+#: (8 of 20 cycles soft only). The forklift's executor now lets a phase hand over only
+#: once its motion has ended (``ExecutorConfig.handover_at_rest``,
+#: :func:`~bop_forklift_adapt.experiments.executor_config`), so 0.5 is safe: on one
+#: 10-demonstration run (20 trials) 45 % / 90 % strong / soft at 0.85, 75 % / 80 % at 0.5.
+PHASE_THRESHOLDS: dict[str, dict[int, float]] = {}
 #: Recorded phases of the operator's controller that re-plan the approach with the
 #: navigation module per period (``Demonstration.metadata["phases"]``); skills are learned
 #: after them. With the approach recorded as a navigation goal (``approach_goal``, see
@@ -140,7 +150,7 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
                                          goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
-                                         stop_line=True))
+                                         stop_line=True, hold_pose=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},

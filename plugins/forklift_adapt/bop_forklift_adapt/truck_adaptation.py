@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict
 
 from bop_core.data.demonstration import Demonstration
 from bop_core.errors import BopError, ControlError, DemonstrationError
-from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
+from bop_core.executor import Executor, OperatorSkill
 from bop_core.planning.model import Atom, Domain, State
 from bop_core.training import TrainingConfig
 from bop_forklift_adapt.complementary_skill import (
@@ -42,7 +42,7 @@ from bop_forklift_adapt.complementary_skill import (
     uncovered_axes,
 )
 from bop_forklift_adapt.evaluation import EvaluationSummary, ResetDistribution, TrialResult
-from bop_forklift_adapt.pipeline import LearnedForklift, node_truths
+from bop_forklift_adapt.pipeline import LearnedForklift
 from bop_forklift_adapt.sim.planar import compose
 from bop_forklift_adapt.truck_symbols import (
     BASE_OPERATOR,
@@ -300,11 +300,7 @@ class TruckStateEvaluator:
         from bop_forklift_adapt.platform import symbolic_state
 
         self._platform, self._truth, self.extension = platform, symbolic_state, extension
-        graph = learned.asp_graph
-        self.table: dict[frozenset[str], State] = {}
-        for node_id, valuation in learned.abstraction.node_states[graph.name].items():
-            for truth in node_truths(graph, node_id):
-                self.table[truth] = valuation
+        self.table: dict[frozenset[str], State] = learned.valuation_table()
         self.last_truth: frozenset[str] | None = None
 
     def evaluate_state(self) -> frozenset[Atom] | None:
@@ -351,13 +347,14 @@ def truck_executor(platform, adaptation: TruckAdaptation, learned: LearnedForkli
               for name in library.manifest.operators}
     truck = skill or adaptation.skill
     skills[NEW_OPERATOR] = OperatorSkill(policy=truck, layout=truck.layout)
+    from bop_forklift_adapt.experiments import executor_config
+
     labels = dict(library.manifest.entity_labels)
     labels[adaptation.extension.slot] = entity_labels(adaptation.scene)[adaptation.extension.slot]
     return Executor(platform, adaptation.domain, skills, labels,
                     state_evaluator=TruckStateEvaluator(platform, learned, adaptation.extension),
                     relation_evaluators=platform.relation_evaluators(),
-                    config=ExecutorConfig(operator_step_limit=step_limit, max_replans=2,
-                                          log_observations=False))
+                    config=executor_config(step_limit))
 
 
 class TruckTrial(BaseModel):
