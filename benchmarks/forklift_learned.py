@@ -44,18 +44,25 @@ def main(argv: list[str] | None = None) -> int:
     from bop_forklift_adapt.experiments import classical_cycle, evaluate_cycle, run_long_horizon
     from bop_forklift_adapt.pipeline import ForkliftRunConfig, learn
 
+    from bop_core.errors import BopError
+
     if args.quick:
         args.n, args.trials = [3], min(args.trials, 3)
     scene = None
-    rows = []
+    rows, failed = [], []
     for n in args.n:
         run_dir = args.out / f"n{n}"
         shutil.rmtree(run_dir, ignore_errors=True)
         config = (ForkliftRunConfig.quick(args.seed, demos_per_skill=n) if args.quick
                   else ForkliftRunConfig(seed=args.seed, demos_per_skill=n))
         t0 = time.perf_counter()
-        learned = learn(config, run_dir,
-                        lambda m, n=n: print(f"  [n={n}] {m}", file=sys.stderr))
+        try:
+            learned = learn(config, run_dir,
+                            lambda m, n=n: print(f"  [n={n}] {m}", file=sys.stderr))
+        except BopError as exc:  # one n that learns no domain does not stop the others
+            print(f"  [n={n}] learning failed: {exc}", file=sys.stderr, flush=True)
+            failed.append((n, str(exc)))
+            continue
         learn_s = time.perf_counter() - t0
         scene = learned.scene
         t0 = time.perf_counter()
@@ -71,6 +78,12 @@ def main(argv: list[str] | None = None) -> int:
             long = run_long_horizon(learned, args.long_horizon, args.seed,
                                     step_limit=config.operator_step_limit)
         rows.append((n, summary, learn_s, eval_s, long, moduled))
+        print(f"  [n={n}] strong {summary.strong_rate:.0%} soft {summary.soft_rate:.0%}"
+              + ("" if long is None else f", long horizon {sum(long.successes)}/"
+                 f"{len(long.successes)}"), file=sys.stderr, flush=True)
+    if not rows:
+        print("no n learned a domain: " + "; ".join(f"n={n}: {r[:200]}" for n, r in failed))
+        return 1
     t0 = time.perf_counter()
     baseline = evaluate_skill(classical_cycle("zone_1"), args.trials, args.seed, "pallet_a",
                               scene)
@@ -88,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{moduled.soft_rate:.0%}")
     print(f"{'classical':>11} {baseline.strong_rate:>7.0%} {baseline.soft_rate:>6.0%} "
           f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
+    for n, reason in failed:
+        print(f"{n:>11} learning failed: {reason[:200]}")
     return 0
 
 
