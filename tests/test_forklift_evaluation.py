@@ -68,3 +68,26 @@ def test_a_drive_that_pushes_the_pallet_is_reported():
     for _ in range(20):  # tines on the ground, straight into the bottom boards
         sim.drive(0.3, 0.0, 0.0, 0.0)
     assert "touched pallet 'pallet_a'" in pallet_disturbance(sim, "pallet_a")
+
+
+def test_the_long_horizon_starts_at_no_pallet_site_so_all_eight_operators_are_needed():
+    """Paper 5.2.2: from a snapshot with the forklift at a pallet's site the first navigate
+    is already done (7 operators); the task starts where the forklift is at neither site."""
+    from types import SimpleNamespace
+
+    from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
+    from bop_forklift_adapt.experiments import long_horizon_truths
+
+    sites = ["(at pallet_a site_pallet_a)", "(at pallet_b site_pallet_b)"]
+    truths = {0: [*sites, "(forklift_at site_pallet_b)"],
+              1: [*sites, "(forklift_at zone_2)"],
+              2: ["(at pallet_a zone_1)", "(at pallet_b zone_2)", "(forklift_at zone_2)"]}
+    graph = TransitionGraph(
+        name="forklift", labels=["navigate"],
+        nodes={k: GraphNode(id=k, metadata={"ground_truth_state": v}) for k, v in truths.items()},
+        edges=[GraphEdge(source=0, target=2, label="navigate"),
+               GraphEdge(source=1, target=2, label="navigate")])
+    learned = SimpleNamespace(asp_graph=graph, scene=default_scene())
+    start, goal = long_horizon_truths(learned)
+    assert start == frozenset(truths[1])
+    assert goal == frozenset(truths[2])
