@@ -191,6 +191,43 @@ class SnapshotStateEvaluator:
         return any(state == known for _, _, known in self._nodes)
 
 
+class _AnchoredMotion:
+    """One operator run's memory of its anchored steps: the target it last sent (world
+    planar ``(x, y, yaw)``), the line a held-line phase keeps (``PhaseAnchor.
+    anchor_hold_pose``) and the direction the current phase's motion began in
+    (``ExecutorConfig.handover_at_rest``)."""
+
+    def __init__(self) -> None:
+        self.last_target: np.ndarray | None = None
+        self.hold: tuple[int | None, tuple[float, float]] | None = None  # (phase, line)
+        self.heading: tuple[int | None, float] | None = None  # (phase, sign of motion)
+
+    def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None
+               ) -> np.ndarray:
+        """The control reference for the policy output ``reduced`` in phase ``phase``."""
+        if view.anchor_hold_pose and (self.hold is None or self.hold[0] != phase):
+            # the line the previous phase left the target on (else where the controlled
+            # frame stands now)
+            start = self.last_target if self.last_target is not None else \
+                sent_target(view, np.zeros(view.action_size), frames.ee)
+            self.hold = (phase, held_line(view, start, frames.ee, frames.anchor, frames.held))
+        return decode_policy_action(view, reduced, frames.ee, frames.anchor,
+                                    frames.height_anchor, frames.held,
+                                    hold=self.hold[1] if view.anchor_hold_pose else None)
+
+    def sent(self, view: ObservationLayout, sent: np.ndarray, frames, phase: int | None
+             ) -> bool:
+        """Record the reference ``sent``; whether the phase's motion is still under way
+        (the advance goes the way the phase's first advance went, by ``STILL_ADVANCE``)."""
+        self.last_target = sent_target(view, sent, frames.ee)
+        advance = anchored_advance(view, sent, frames.ee, frames.anchor, frames.held)
+        if (self.heading is None or self.heading[0] != phase) and \
+                abs(advance) >= STILL_ADVANCE:
+            self.heading = (phase, math.copysign(1.0, advance))
+        return self.heading is not None and self.heading[0] == phase and \
+            advance * self.heading[1] >= STILL_ADVANCE
+
+
 @dataclass
 class OperatorSkill:
     """What the executor needs per operator: a SkillPolicy and its oracle layout.
@@ -733,9 +770,7 @@ class Executor:
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
         limit_s = self.config.operator_time_limit_s
-        last_target: np.ndarray | None = None  # world (x, y, yaw) of the last sent target
-        hold: tuple[int | None, tuple[float, float]] | None = None  # (phase, held line)
-        heading: tuple[int | None, float] | None = None  # (phase, sign of its motion)
+        motion = _AnchoredMotion()
         while True:
             if steps >= self.config.operator_step_limit or (
                     limit_s is not None and time.perf_counter() - started > limit_s):
@@ -751,27 +786,10 @@ class Executor:
                     full = expand_action(view, reduced)
                 else:
                     frames = scene.frames(view)
-                    if view.anchor_hold_pose and (hold is None or hold[0] != phase):
-                        # the line the previous phase left the target on (else where the
-                        # controlled frame stands now)
-                        start = last_target if last_target is not None else \
-                            sent_target(view, np.zeros(view.action_size), frames.ee)
-                        hold = (phase, held_line(view, start, frames.ee, frames.anchor,
-                                                 frames.held))
-                    full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
-                                                frames.height_anchor, frames.held,
-                                                hold=hold[1] if view.anchor_hold_pose else None)
+                    full = motion.decode(view, reduced, frames, phase)
                 sent, clamped = self._clamp(full, view.reference_level)
-                moving = False
-                if view.action_anchor is not None and view.reference_level is None:
-                    last_target = sent_target(view, sent, frames.ee)
-                    advance = anchored_advance(view, sent, frames.ee, frames.anchor,
-                                               frames.held)
-                    if (heading is None or heading[0] != phase) and \
-                            abs(advance) >= STILL_ADVANCE:
-                        heading = (phase, math.copysign(1.0, advance))
-                    moving = heading is not None and heading[0] == phase and \
-                        advance * heading[1] >= STILL_ADVANCE
+                moving = view.action_anchor is not None and view.reference_level is None \
+                    and motion.sent(view, sent, frames, phase)
                 if hasattr(policy, "handover_blocked"):
                     policy.handover_blocked = self.config.handover_at_rest and moving
             except BopError as exc:
