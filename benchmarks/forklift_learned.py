@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--long-horizon", type=int, default=0, metavar="K")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-module", action="store_true",
+                        help="skip the load/unload run with the navigation module")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_forklift_learned"))
     args = parser.parse_args(argv)
 
@@ -69,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
         summary, _ = evaluate_cycle(learned, args.trials, args.seed,
                                     step_limit=config.operator_step_limit)
         eval_s = time.perf_counter() - t0
-        moduled, _ = evaluate_cycle(learned, args.trials, args.seed,
-                                    step_limit=config.operator_step_limit, navigation="module")
+        moduled = None if args.no_module else evaluate_cycle(
+            learned, args.trials, args.seed, step_limit=config.operator_step_limit,
+            navigation="module")[0]
         plot_reset_poses(summary, run_dir / "reset_poses.png", scene, "pallet_a",
                          title=f"n = {n}")
         long = None
@@ -97,8 +100,9 @@ def main(argv: list[str] | None = None) -> int:
                                             f"{long.plan_s:.2f} s, {sum(long.successes)}/"
                                             f"{len(long.successes)}")
         print(f"{n:>11} {summary.strong_rate:>7.0%} {summary.soft_rate:>6.0%} {ratio:>9.2f} "
-              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon} | {moduled.strong_rate:.0%} "
-              f"{moduled.soft_rate:.0%}")
+              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon} | "
+              + ("-" if moduled is None else f"{moduled.strong_rate:.0%} "
+                 f"{moduled.soft_rate:.0%}"))
     print(f"{'classical':>11} {baseline.strong_rate:>7.0%} {baseline.soft_rate:>6.0%} "
           f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
     for n, reason in failed:
