@@ -370,3 +370,20 @@ def test_anchored_advance_is_the_decoded_motion_along_the_anchor_axis():
     at_line = anchor @ planar(-1.75, 0.03, 0.05)
     assert anchored_advance(lay, decode_policy_action(lay, vec, at_line, anchor), at_line,
                             anchor) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_held_entity_left_behind_stops_where_it_is_not_where_the_forks_go():
+    """After the set-down the forks back out: the held pallet (the controlled frame) stays,
+    its anchor (the place) stays too. Its stop is where it stands; only an anchor that
+    really rides along (a lifted pallet) counts the advances to come."""
+    from bop_core.skills.anchored import motion_stops
+
+    along = np.array([-0.3, -0.2, -0.1, 0.0, 0.0, 0.0, 0.0])  # pallet x in the place frame
+    advance = np.array([0.1, 0.1, 0.1, -0.05, -0.05, -0.05, -0.05])  # forks: in, then out
+    static = np.zeros(7)
+    np.testing.assert_allclose(motion_stops(along, advance, anchor_travel=static)[:5],
+                               [0.0, 0.0, 0.0, 0.0, 0.0], atol=1e-9)
+    # without the anchor's travel, the back-out counted as a ride-along: 20 cm behind
+    assert motion_stops(along, advance)[3] == pytest.approx(-0.2)
+    riding = np.array([0.0, 0.0, 0.0, 0.0, 0.05, 0.10, 0.15])  # the anchor moves back
+    assert motion_stops(along, advance, anchor_travel=riding)[3] == pytest.approx(-0.2)

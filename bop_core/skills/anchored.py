@@ -187,8 +187,8 @@ def policy_action_size(layout) -> int:
     return layout.reduced_action_size + 1 + (1 if layout.anchor_stop_line else 0)
 
 
-def motion_stops(along: np.ndarray, advance: np.ndarray, still: float = STILL_ADVANCE
-                 ) -> np.ndarray:
+def motion_stops(along: np.ndarray, advance: np.ndarray, still: float = STILL_ADVANCE,
+                 anchor_travel: np.ndarray | None = None) -> np.ndarray:
     """The stop line's labels ``(T,)``: for each step, the anchored ``x`` (m) where the
     straight motion under way ends.
 
@@ -199,7 +199,10 @@ def motion_stops(along: np.ndarray, advance: np.ndarray, still: float = STILL_AD
     ``along`` there, or, when the anchor moved along with the controlled frame so that
     ``along`` changed by less than half the advances commanded (a carried pallet as the
     anchor), ``along`` now plus the advances still to come: where the motion would end if
-    the anchor stayed put.
+    the anchor stayed put. ``anchor_travel (T,)`` (the anchor's cumulative path in the
+    world, m) restricts that case to runs in which the anchor did move at least half as
+    far as commanded; otherwise a controlled frame that stayed behind (a held pallet just
+    set down while the forks back out) stops where it is.
     """
     x = np.asarray(along, dtype=float)
     adv = np.asarray(advance, dtype=float)
@@ -212,12 +215,18 @@ def motion_stops(along: np.ndarray, advance: np.ndarray, still: float = STILL_AD
             end = t + 1
         ends[t] = end
     commanded = np.concatenate([[0.0], np.cumsum(adv)])
+    travel = None if anchor_travel is None else np.asarray(anchor_travel, dtype=float)
     stops = x.copy()
     for t in np.flatnonzero(sign != 0.0):
         e = ends[t]
         to_come = commanded[e] - commanded[t]
         seen = (x[e] if e < count else x[-1] + adv[-1]) - x[t]
-        stops[t] = x[t] + seen if abs(seen) >= 0.5 * abs(to_come) else x[t] + to_come
+        if abs(seen) >= 0.5 * abs(to_come):
+            stops[t] = x[t] + seen  # the controlled frame followed the advances
+        elif travel is None or travel[min(e, count - 1)] - travel[t] >= 0.5 * abs(to_come):
+            stops[t] = x[t] + to_come  # the anchor rode along
+        else:
+            stops[t] = x[min(e, count - 1)]  # the controlled frame stayed behind
     return stops
 
 
@@ -266,7 +275,10 @@ def policy_targets(layout, actions: np.ndarray, ee: np.ndarray, anchor: np.ndarr
     columns = [advance[:, None], target[:, 1:2], np.cos(target[:, 2:3]),
                np.sin(target[:, 2:3]), plain]
     if layout.anchor_stop_line:
-        columns.append(motion_stops(now[:, 0], target[:, 0] - now[:, 0])[:, None])
+        steps = np.linalg.norm(np.diff(anchor_planar[:, :2], axis=0), axis=1)
+        travel = np.concatenate([[0.0], np.cumsum(steps)])
+        columns.append(motion_stops(now[:, 0], target[:, 0] - now[:, 0],
+                                    anchor_travel=travel)[:, None])
     return np.concatenate(columns, axis=1)
 
 
