@@ -62,10 +62,10 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
 #: (so layouts saved before they existed keep their fingerprint).
 OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
                    "anchor_relative_pose": False, "anchor_stop_line": False,
-                   "anchor_hold_pose": False, "phase_anchors": []}
+                   "anchor_hold_pose": False, "anchor_x_range": None, "phase_anchors": []}
 #: :class:`PhaseAnchor` fields added later, left out of each phase's entry in the
 #: fingerprint while they hold their default.
-PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False}
+PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False, "anchor_x_range": None}
 
 
 class PhaseAnchor(BaseModel):
@@ -74,8 +74,9 @@ class PhaseAnchor(BaseModel):
     steers while holding one, the entity its height is measured from, and the platform
     reference level of its actions (:mod:`bop_core.reference_levels`; a goal level keeps
     the absolute anchored ``x``), whether its lateral and heading entries are changes
-    (``anchor_relative_pose``) and whether the executor holds them where the previous
-    phase left the target (``anchor_hold_pose``)."""
+    (``anchor_relative_pose``), whether the executor holds them where the previous
+    phase left the target (``anchor_hold_pose``) and the anchored ``x`` range the
+    demonstrations kept the controlled frame in (``anchor_x_range``)."""
 
     model_config = ConfigDict(frozen=True)
     action_anchor: str | None = None
@@ -85,6 +86,7 @@ class PhaseAnchor(BaseModel):
     anchor_x_absolute: bool = False
     anchor_relative_pose: bool = False
     anchor_hold_pose: bool = False
+    anchor_x_range: tuple[float, float] | None = None
 
 
 def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
@@ -183,6 +185,10 @@ class ObservationLayout(BaseModel):
     #: (the demonstrations keep them constant within the phase; :mod:`bop_core.skills.
     #: anchored`, "Held line"); the policy's lateral and heading entries are ignored.
     anchor_hold_pose: bool = False
+    #: ``(low, high)`` (m): the anchored ``x`` of the controlled frame stayed in this range
+    #: in every demonstration; the executor never advances it out of the range (a fork
+    #: insertion never goes deeper into the pallet than any operator's did).
+    anchor_x_range: tuple[float, float] | None = None
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.

@@ -460,7 +460,13 @@ def anchor_layout(layout: ObservationLayout, demos: Sequence[Demonstration],
                    for ee, entity_stacks in stacks)]
     if held and anchored.steer_held:
         update["held_entity"] = held[0]
-    return ObservationLayout.model_validate({**layout.model_dump(), **update})
+    anchored_layout = ObservationLayout.model_validate({**layout.model_dump(), **update})
+    if anchored.x_envelope and not anchored_layout.anchor_x_absolute:
+        from bop_core.skills.anchored import x_range
+
+        anchored_layout = anchored_layout.model_copy(
+            update={"anchor_x_range": x_range(anchored_layout, stacks)})
+    return anchored_layout
 
 
 def anchor_phases(layout: ObservationLayout, demos: Sequence[Demonstration],
@@ -480,7 +486,8 @@ def anchor_phases(layout: ObservationLayout, demos: Sequence[Demonstration],
     count = segmentations[0].n_phases if segmentations else 1
     levels = list(phase_levels) or [layout.reference_level] * count
     shared = PhaseAnchor(action_anchor=layout.action_anchor, held_entity=layout.held_entity,
-                         height_anchor=layout.height_anchor)
+                         height_anchor=layout.height_anchor,
+                         anchor_x_range=layout.anchor_x_range)
     phases = [shared] * count
     if layout.action_anchor is not None and anchored.per_phase and count > 1:
         from bop_core.skills.anchored import choose_phase_anchors

@@ -387,3 +387,23 @@ def test_a_held_entity_left_behind_stops_where_it_is_not_where_the_forks_go():
     assert motion_stops(along, advance)[3] == pytest.approx(-0.2)
     riding = np.array([0.0, 0.0, 0.0, 0.0, 0.05, 0.10, 0.15])  # the anchor moves back
     assert motion_stops(along, advance, anchor_travel=riding)[3] == pytest.approx(-0.2)
+
+
+def test_the_envelope_keeps_the_controlled_frame_within_the_demonstrated_depth():
+    """A stop line predicted too deep cannot push the tip past the deepest demonstration."""
+    from bop_core.skills.anchored import X_RANGE_MARGIN, x_range
+
+    anchor = planar(5.0, -2.0, 0.4)
+    demos = [(np.stack([anchor @ planar(x, 0.0, 0.0) for x in np.linspace(-2.0, depth, 20)]),
+              {"?a": np.repeat(anchor[None], 20, 0)}) for depth in (1.06, 1.12, 1.09)]
+    lay = layout().model_copy(update={"anchor_stop_line": True})
+    low, high = x_range(lay, demos)
+    assert (low, high) == pytest.approx((-2.0 - X_RANGE_MARGIN, 1.12 + X_RANGE_MARGIN))
+    bounded = lay.model_copy(update={"anchor_x_range": (low, high)})
+    tip = anchor @ planar(1.10, 0.0, 0.0)
+    deep = np.array([0.05, 0.0, 1.0, 0.0, 0.0, 1.35])  # 5 cm on, the stop line at 1.35 m
+    assert decode_policy_action(lay, deep, tip, anchor)[0] == pytest.approx(0.05)
+    assert decode_policy_action(bounded, deep, tip, anchor)[0] == pytest.approx(0.03)
+    back = deep.copy()
+    back[0], back[-1] = -0.05, -3.0  # backing out is not limited by the depth
+    assert decode_policy_action(bounded, back, tip, anchor)[0] == pytest.approx(-0.05)

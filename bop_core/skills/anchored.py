@@ -77,6 +77,13 @@ lateral and heading) holds them: the executor keeps the lateral and heading of t
 target the previous phase last sent, in the new phase's anchor frame
 (:func:`held_line`), and the policy's lateral and heading entries are ignored
 (:func:`decode_policy_action` with ``hold``); its advance and stop line still drive.
+
+Envelope (``AnchoredActions.x_envelope``, ``anchor_x_range``). The controlled frame's
+anchored ``x`` stays, in every demonstration, within a range (a fork tip never deeper
+than 1.12 m into a pallet whose backrest contact starts at 1.145 m); the executor never
+advances it out of that range plus :data:`X_RANGE_MARGIN` (:func:`x_range`). A stop line
+predicted a few centimetres too deep (the network's draws spread most at the end of a
+drive) then cannot push the backrest into the pallet.
 """
 
 from __future__ import annotations
@@ -101,6 +108,8 @@ STILL_ADVANCE = 2e-3
 #: A later phase holds its line when the mean within-demonstration standard deviation of
 #: its lateral and heading targets is at most this fraction of their overall one.
 HOLD_SPREAD_RATIO = 0.25
+#: Room (m) added on both sides of the demonstrated anchored ``x`` range (``x_envelope``).
+X_RANGE_MARGIN = 0.01
 
 
 class AnchoredActions(BaseModel):
@@ -124,7 +133,8 @@ class AnchoredActions(BaseModel):
     motion under way ends, and the executor never advances past it (module docstring).
     ``hold_pose``: with ``per_phase``, a later phase that keeps its lateral and heading
     targets constant in every demonstration holds them where the previous phase left
-    the target ("Held line").
+    the target ("Held line"). ``x_envelope``: the executor keeps the controlled frame's
+    anchored ``x`` within the range of the demonstrations ("Envelope").
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -140,6 +150,7 @@ class AnchoredActions(BaseModel):
     per_phase: bool = False
     stop_line: bool = False
     hold_pose: bool = False
+    x_envelope: bool = False
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -353,6 +364,10 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     lateral = vec[1]
     if layout.anchor_relative_pose:
         lateral, heading = lateral + now[1], heading + now[2]
+    if layout.anchor_x_range is not None and not layout.anchor_x_absolute:
+        low, high = layout.anchor_x_range
+        advance = min(advance, max(high - now[0], 0.0)) if advance > 0 else \
+            max(advance, min(low - now[0], 0.0))
     if layout.anchor_hold_pose:
         if hold is None:
             raise OracleError(f"operator {layout.operator!r}: this phase holds its line; "
@@ -456,6 +471,24 @@ def choose_height_anchor(operator: str, entities: Sequence[str],
                       "demonstrations; none can anchor the height (set height_dim=None)")
 
 
+def x_range(layout, parts: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]]
+            ) -> tuple[float, float] | None:
+    """``(low, high)`` (m): the anchored ``x`` range of ``layout``'s controlled frame over
+    the demonstration samples ``parts`` (end-effector poses ``(T, 4, 4)`` and entity pose
+    stacks), widened by :data:`X_RANGE_MARGIN`; ``None`` without samples."""
+    values = []
+    for ee, stacks in parts:
+        if len(ee) == 0:
+            continue
+        held = stacks[layout.held_entity] if layout.held_entity else None
+        controlled = _controlled(layout, planar_poses(ee), held, len(ee))
+        values.append(_relative(planar_poses(stacks[layout.action_anchor]), controlled)[:, 0])
+    if not values:
+        return None
+    xs = np.concatenate(values)
+    return float(xs.min() - X_RANGE_MARGIN), float(xs.max() + X_RANGE_MARGIN)
+
+
 def _phase_targets(layout, parts, actions) -> list[np.ndarray]:
     """``policy_targets`` of each non-empty phase sample of ``parts`` (with its control
     references ``actions``)."""
@@ -548,5 +581,8 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
             if config.hold_pose and j > 0 and not phase.anchor_x_absolute and \
                     np.all(_within_spread(view, parts, acts) <= HOLD_SPREAD_RATIO * absolute):
                 phase = phase.model_copy(update={"anchor_hold_pose": True})
+        if config.x_envelope:
+            view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
+            phase = phase.model_copy(update={"anchor_x_range": x_range(view, parts)})
         phases.append(phase)
     return phases

@@ -54,6 +54,10 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   demonstration, 4.7 cm / 0.6 deg over them). Predicted, the lateral error moved the side
   shift by up to 7 cm while the tines were still in the pockets (4 of 20 cycles pushed
   a centre or side block at 1275 N);
+- **envelope** (``AnchoredActions.x_envelope``): the fork tip never goes deeper into the
+  pallet (nor the carried pallet past the drop-off) than in any demonstration, plus 1 cm.
+  The load's stop line was predicted up to 1.35 m deep near the end of the insertion
+  (demonstrations stop at 1.06-1.12 m, the backrest touches at 1.145 m);
 - **stop line** (``AnchoredActions.stop_line``): the policy also predicts where the line
   drive under way ends and never advances past it. The network's advance did not slow
   down at the insertion depth (it predicted 2 cm per period at the stop on its own
@@ -150,7 +154,7 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
                                          goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
-                                         stop_line=True, hold_pose=True))
+                                         stop_line=True, hold_pose=True, x_envelope=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},
