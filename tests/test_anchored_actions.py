@@ -403,7 +403,7 @@ def test_the_envelope_keeps_the_controlled_frame_within_the_demonstrated_depth()
     tip = anchor @ planar(1.10, 0.0, 0.0)
     deep = np.array([0.05, 0.0, 1.0, 0.0, 0.0, 1.35])  # 5 cm on, the stop line at 1.35 m
     assert decode_policy_action(lay, deep, tip, anchor)[0] == pytest.approx(0.05)
-    assert decode_policy_action(bounded, deep, tip, anchor)[0] == pytest.approx(0.03)
+    assert decode_policy_action(bounded, deep, tip, anchor)[0] == pytest.approx(high - 1.10)
     back = deep.copy()
     back[0], back[-1] = -0.05, -3.0  # backing out is not limited by the depth
     assert decode_policy_action(bounded, back, tip, anchor)[0] == pytest.approx(-0.05)

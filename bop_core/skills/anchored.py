@@ -109,7 +109,10 @@ STILL_ADVANCE = 2e-3
 #: its lateral and heading targets is at most this fraction of their overall one.
 HOLD_SPREAD_RATIO = 0.25
 #: Room (m) added on both sides of the demonstrated anchored ``x`` range (``x_envelope``).
-X_RANGE_MARGIN = 0.01
+#: None: the range already holds the operators' own overshoot, and a tip allowed 1 cm
+#: deeper than the deepest demonstration still touched the forklift's backrest (the
+#: vehicle runs on a little past its target).
+X_RANGE_MARGIN = 0.0
 
 
 class AnchoredActions(BaseModel):

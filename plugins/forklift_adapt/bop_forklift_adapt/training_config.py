@@ -55,9 +55,11 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   shift by up to 7 cm while the tines were still in the pockets (4 of 20 cycles pushed
   a centre or side block at 1275 N);
 - **envelope** (``AnchoredActions.x_envelope``): the fork tip never goes deeper into the
-  pallet (nor the carried pallet past the drop-off) than in any demonstration, plus 1 cm.
-  The load's stop line was predicted up to 1.35 m deep near the end of the insertion
-  (demonstrations stop at 1.06-1.12 m, the backrest touches at 1.145 m);
+  pallet (nor the carried pallet past the drop-off) than in any demonstration (1.133 m
+  on the 10-demonstration run; the backrest touches at 1.145 m). The load's stop line
+  was predicted up to 1.35 m deep near the end of the insertion. 20 trials on one run:
+  75 % / 80 % strong / soft without it, 75 % / 95 % with 1 cm of margin, 95 % / 95 %
+  without margin;
 - **stop line** (``AnchoredActions.stop_line``): the policy also predicts where the line
   drive under way ends and never advances past it. The network's advance did not slow
   down at the insertion depth (it predicted 2 cm per period at the stop on its own
