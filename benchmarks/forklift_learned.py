@@ -6,6 +6,7 @@ Usage::
     .venv/bin/python benchmarks/forklift_learned.py --n 5 10 --trials 20
     .venv/bin/python benchmarks/forklift_learned.py --quick          # n = 3, 3 trials, tiny nets
     .venv/bin/python benchmarks/forklift_learned.py --long-horizon 20   # + 5.2.2 at each n
+    .venv/bin/python benchmarks/forklift_learned.py --no-module      # skip the module variant
 
 For each n the whole learning pipeline runs from scratch (record n operator demonstrations
 per skill -> augment -> reference annotator -> graph -> bisimulation -> ASP with entity
