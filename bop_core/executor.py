@@ -201,6 +201,15 @@ class _AnchoredMotion:
         self.last_target: np.ndarray | None = None
         self.hold: tuple[int | None, tuple[float, float]] | None = None  # (phase, line)
         self.heading: tuple[int | None, float] | None = None  # (phase, sign of motion)
+        self.held: tuple[int | None, int] = (None, 0)  # (phase, steps held so far)
+
+    def wait(self, phase: int | None) -> None:
+        """Count one step in which ``phase``'s firing is held back (its motion goes on)."""
+        self.held = (phase, self.waited(phase) + 1)
+
+    def waited(self, phase: int | None) -> int:
+        """Steps ``phase``'s firing has been held back so far."""
+        return self.held[1] if self.held[0] == phase else 0
 
     def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None
                ) -> np.ndarray:
@@ -270,8 +279,12 @@ class ExecutorConfig(BaseModel):
     #: ended: a firing waits while the advance along the anchor's x axis still goes the
     #: way the phase's first advance of at least ``STILL_ADVANCE`` went, by at least that
     #: much (a forklift's place phase that fired while the pallet still travelled 3 cm per
-    #: period set it down 10 cm short); standing still or moving back hands over
+    #: period set it down 10 cm short); standing still or moving back hands over, even
+    #: when the predictor no longer fires then. A firing waits at most
+    #: ``handover_wait_steps`` steps (a policy that never comes to rest, e.g. one trained
+    #: on a single demonstration, still hands over)
     handover_at_rest: bool = False
+    handover_wait_steps: int = Field(20, ge=0)
 
 
 class OperatorOutcome(BaseModel):
@@ -791,7 +804,8 @@ class Executor:
                 moving = view.action_anchor is not None and view.reference_level is None \
                     and motion.sent(view, sent, frames, phase)
                 if hasattr(policy, "handover_blocked"):
-                    policy.handover_blocked = self.config.handover_at_rest and moving
+                    policy.handover_blocked = self.config.handover_at_rest and moving and \
+                        motion.waited(phase) < self.config.handover_wait_steps
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:
@@ -814,6 +828,8 @@ class Executor:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             info = getattr(policy, "last_info", None)
             event = info.event if info is not None else None
+            if event == "held":
+                motion.wait(phase)
             log.write("step", operator=str(step), operator_index=index, step=steps,
                       time=float(np.asarray(raw.get("time", math.nan))), phase=phase,
                       phase_name=phase_name, event=event, termination=probability,

@@ -135,6 +135,23 @@ def test_a_phase_that_fires_while_still_moving_hands_over_once_at_rest():
     assert automaton.done, "the last phase finishes even while blocked"
 
 
+def test_a_held_firing_hands_over_at_rest_even_if_the_predictor_no_longer_fires():
+    class Once:  # fires at the 2nd step of its phase only
+        threshold = 0.5
+
+        def __call__(self, history):
+            return 0.9 if len(history) == 2 else 0.1
+
+    automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0]), Once()),
+                                SkillPhase(ConstantPolicy([2.0]), RecordingTermination(9))])
+    for still_moving in (False, True, True, False):
+        automaton.select_action(np.zeros(1))
+        automaton.handover_blocked = still_moving
+        automaton.termination()
+    assert [(i.phase, i.event) for i in automaton.step_log] == [
+        (0, "running"), (0, "held"), (0, "held"), (0, "advanced")]
+
+
 def test_without_a_history_the_automaton_uses_its_own_record():
     beta = RecordingTermination(2)
     automaton = SkillAutomaton([SkillPhase(ConstantPolicy([1.0, 1.0]), beta)])

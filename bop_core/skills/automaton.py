@@ -200,6 +200,7 @@ class SkillAutomaton:
         """Start again at phase 0 with empty histories and log."""
         self._phase = 0
         self._phase_history: list[np.ndarray] = []
+        self._pending = False  # an earlier phase fired while blocked: hand over at rest
         self._done = False
         self._timed_out = False
         self._steps = 0
@@ -254,12 +255,16 @@ class SkillAutomaton:
         self._last_probability = probability
         info = self.step_log[-1]
         info.probability = probability
-        if probability >= phase.resolved_threshold():
-            if self._phase == len(self.phases) - 1:
+        last = self._phase == len(self.phases) - 1
+        if probability >= phase.resolved_threshold() or (self._pending and not last):
+            if last:
                 self._done = True
                 info.event = "done"
             elif self.handover_blocked:
-                info.event = "held"  # fired while still moving: hand over once at rest
+                # fired while still moving: hand over once at rest, even if it no longer
+                # fires then
+                info.event = "held"
+                self._pending = True
                 if steps >= phase.max_steps:
                     self._time_out()
             else:
@@ -273,6 +278,7 @@ class SkillAutomaton:
 
     def _enter(self, phase: int) -> None:
         previous = self._phase_history
+        self._pending = False
         self._phase = phase
         self._phase_history = []
         policy = self.phases[phase].policy
