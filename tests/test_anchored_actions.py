@@ -213,15 +213,21 @@ def _unload(lateral: float, retract_offset: float):
     return (np.stack(ees), stacks), np.array(actions)
 
 
-def test_each_phase_of_an_unload_gets_its_own_anchor():
-    from bop_core.skills.anchored import choose_phase_anchors
-
+def _unload_set():
+    """Three unloads (place, then retract 3, -4 and 1 cm off the place line), the unload
+    layout (anchor the place, holding the pallet) and each one's two phase ranges."""
     demos = [_unload(0.2, 0.03), _unload(-0.15, -0.04), _unload(0.1, 0.01)]
     lay = layout().model_copy(update={"operator": "unload", "parameters": ("?p", "?l"),
                                       "entities": ("?p", "?l"), "action_anchor": "?l",
                                       "held_entity": "?p", "fields": (),
                                       "observation_size": 0})
-    ranges = [[(0, 40), (40, 70)]] * 3
+    return demos, lay, [[(0, 40), (40, 70)]] * 3
+
+
+def test_each_phase_of_an_unload_gets_its_own_anchor():
+    from bop_core.skills.anchored import choose_phase_anchors
+
+    demos, lay, ranges = _unload_set()
     phases = choose_phase_anchors(lay, [d for d, _ in demos], ranges,
                                   AnchoredActions(enabled=True), [a for _, a in demos])
     # placing steers the carried pallet onto the line (absolute: every step aims at y = 0);
@@ -310,12 +316,7 @@ def test_motion_stops_with_an_anchor_that_rides_along_count_the_advances_to_come
 def test_a_retract_that_keeps_its_line_in_every_demonstration_holds_it():
     from bop_core.skills.anchored import choose_phase_anchors, held_line, sent_target
 
-    demos = [_unload(0.2, 0.03), _unload(-0.15, -0.04), _unload(0.1, 0.01)]
-    lay = layout().model_copy(update={"operator": "unload", "parameters": ("?p", "?l"),
-                                      "entities": ("?p", "?l"), "action_anchor": "?l",
-                                      "held_entity": "?p", "fields": (),
-                                      "observation_size": 0})
-    ranges = [[(0, 40), (40, 70)]] * 3
+    demos, lay, ranges = _unload_set()
     config = AnchoredActions(enabled=True, hold_pose=True)
     phases = choose_phase_anchors(lay, [d for d, _ in demos], ranges, config,
                                   [a for _, a in demos])
