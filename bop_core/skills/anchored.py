@@ -339,6 +339,12 @@ def anchored_advance(layout, full: np.ndarray, ee: np.ndarray, anchor: np.ndarra
                                                                    controlled)[0, 0])
 
 
+def _short_of(advance: float, room: float) -> float:
+    """``advance`` (m) cut so it does not pass a line ``room`` (m) ahead (+) or behind
+    (-); a line already passed holds the motion towards it at zero."""
+    return min(advance, max(room, 0.0)) if advance > 0 else max(advance, min(room, 0.0))
+
+
 def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
                          height_anchor: np.ndarray | None = None,
                          held: np.ndarray | None = None,
@@ -361,16 +367,13 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     along = 0.0 if layout.anchor_x_absolute else now[0]
     advance = vec[0]
     if layout.anchor_stop_line and not layout.anchor_x_absolute:
-        room = vec[-1] - now[0]  # how far the stop line lies ahead (+) or behind (-)
-        advance = min(advance, max(room, 0.0)) if advance > 0 else \
-            max(advance, min(room, 0.0))
+        advance = _short_of(advance, vec[-1] - now[0])  # the stop line ahead / behind
     lateral = vec[1]
     if layout.anchor_relative_pose:
         lateral, heading = lateral + now[1], heading + now[2]
     if layout.anchor_x_range is not None and not layout.anchor_x_absolute:
         low, high = layout.anchor_x_range
-        advance = min(advance, max(high - now[0], 0.0)) if advance > 0 else \
-            max(advance, min(low - now[0], 0.0))
+        advance = _short_of(advance, (high if advance > 0 else low) - now[0])
     if layout.anchor_hold_pose:
         if hold is None:
             raise OracleError(f"operator {layout.operator!r}: this phase holds its line; "
