@@ -229,7 +229,8 @@ class _AnchoredMotion:
         """Record the reference ``sent``; whether the phase's motion is still under way
         (the advance goes the way the phase's first advance went, by ``STILL_ADVANCE``)."""
         self.last_target = sent_target(view, sent, frames.ee)
-        advance = anchored_advance(view, sent, frames.ee, frames.anchor, frames.held)
+        advance = anchored_advance(view, self.last_target, frames.ee, frames.anchor,
+                                   frames.held)
         if (self.heading is None or self.heading[0] != phase) and \
                 abs(advance) >= STILL_ADVANCE:
             self.heading = (phase, math.copysign(1.0, advance))

@@ -360,17 +360,17 @@ def test_layouts_saved_before_the_held_line_keep_their_fingerprint():
 
 
 def test_anchored_advance_is_the_decoded_motion_along_the_anchor_axis():
-    from bop_core.skills.anchored import anchored_advance
+    from bop_core.skills.anchored import anchored_advance, sent_target
 
     lay = layout().model_copy(update={"anchor_stop_line": True})
-    anchor, tip = planar(5.0, -2.0, 0.4), None
+    anchor = planar(5.0, -2.0, 0.4)
     tip = anchor @ planar(-1.8, 0.03, 0.05)
     vec = np.array([0.2, 0.03, math.cos(0.05), math.sin(0.05), 0.0, -1.75])
-    sent = decode_policy_action(lay, vec, tip, anchor)
+    sent = sent_target(lay, decode_policy_action(lay, vec, tip, anchor), tip)
     assert anchored_advance(lay, sent, tip, anchor) == pytest.approx(0.05)  # to the stop
     at_line = anchor @ planar(-1.75, 0.03, 0.05)
-    assert anchored_advance(lay, decode_policy_action(lay, vec, at_line, anchor), at_line,
-                            anchor) == pytest.approx(0.0, abs=1e-9)
+    sent = sent_target(lay, decode_policy_action(lay, vec, at_line, anchor), at_line)
+    assert anchored_advance(lay, sent, at_line, anchor) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_a_held_entity_left_behind_stops_where_it_is_not_where_the_forks_go():

@@ -75,8 +75,9 @@ def test_the_long_horizon_starts_at_no_pallet_site_so_all_eight_operators_are_ne
     is already done (7 operators); the task starts where the forklift is at neither site."""
     from types import SimpleNamespace
 
-    from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
     from bop_forklift_adapt.experiments import long_horizon_truths
+
+    from bop_core.graph.model import GraphEdge, GraphNode, TransitionGraph
 
     sites = ["(at pallet_a site_pallet_a)", "(at pallet_b site_pallet_b)"]
     truths = {0: [*sites, "(forklift_at site_pallet_b)"],

@@ -80,7 +80,7 @@ target the previous phase last sent, in the new phase's anchor frame
 
 Envelope (``AnchoredActions.x_envelope``, ``anchor_x_range``). The controlled frame's
 anchored ``x`` stays, in every demonstration, within a range (a fork tip never deeper
-than 1.12 m into a pallet whose backrest contact starts at 1.145 m); the executor never
+than 1.133 m into a pallet whose backrest contact starts at 1.145 m); the executor never
 advances it out of that range plus :data:`X_RANGE_MARGIN` (:func:`x_range`). A stop line
 predicted a few centimetres too deep (the network's draws spread most at the end of a
 drive) then cannot push the backrest into the pallet.
@@ -305,17 +305,25 @@ def _heights(layout, height_anchor: np.ndarray | None, count: int) -> np.ndarray
     return np.broadcast_to(heights, (count,)) if len(heights) == 1 else heights
 
 
+def _controlled_in_anchor(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                          held: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Anchor-frame planar poses ``(3,)`` of the controlled frame now and at the
+    end-effector target ``ee_target`` (world planar ``(x, y, yaw)``), with the current
+    end-effector, anchor and held-entity poses ``(4, 4)``."""
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    controlled = _controlled(layout, ee_planar, held, 1)
+    target = _compose(np.asarray(ee_target, dtype=float).reshape(1, 3),
+                      _relative(ee_planar, controlled))
+    return _relative(anchor_planar, controlled)[0], _relative(anchor_planar, target)[0]
+
+
 def held_line(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
               held: np.ndarray | None = None) -> tuple[float, float]:
     """``(y_A, heading_A)`` (m, rad) a held-line phase of ``layout`` keeps: those of the
     controlled frame at the end-effector target ``ee_target`` (a planar ``(x, y, yaw)`` in
     the world, what the previous step sent), in ``layout``'s anchor frame, with the current
     end-effector, anchor and held-entity poses ``(4, 4)`` ("Held line")."""
-    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
-    controlled = _controlled(layout, ee_planar, held, 1)
-    target = _compose(np.asarray(ee_target, dtype=float).reshape(1, 3),
-                      _relative(ee_planar, controlled))
-    line = _relative(anchor_planar, target)[0]
+    _, line = _controlled_in_anchor(layout, ee_target, ee, anchor, held)
     return float(line[1]), float(line[2])
 
 
@@ -326,17 +334,14 @@ def sent_target(layout, full: np.ndarray, ee: np.ndarray) -> np.ndarray:
     return _compose(planar_poses(ee), pose)[0]
 
 
-def anchored_advance(layout, full: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+def anchored_advance(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
                      held: np.ndarray | None = None) -> float:
-    """How far (m) a control reference ``full`` moves the controlled frame along the
+    """How far (m) the end-effector target ``ee_target`` (world planar ``(x, y, yaw)``,
+    e.g. :func:`sent_target` of a control reference) moves the controlled frame along the
     anchor's x axis, at the current end-effector, anchor and held-entity poses ``(4, 4)``
     (the advance :func:`decode_policy_action` decoded, after any stop-line clip)."""
-    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
-    controlled = _controlled(layout, ee_planar, held, 1)
-    offset = _relative(ee_planar, controlled)
-    target = _compose(sent_target(layout, full, ee).reshape(1, 3), offset)
-    return float(_relative(anchor_planar, target)[0, 0] - _relative(anchor_planar,
-                                                                   controlled)[0, 0])
+    now, target = _controlled_in_anchor(layout, ee_target, ee, anchor, held)
+    return float(target[0] - now[0])
 
 
 def _short_of(advance: float, room: float) -> float:
@@ -512,19 +517,17 @@ def _lateral_heading(targets: np.ndarray) -> np.ndarray:
     return np.stack([targets[:, 1], np.arctan2(targets[:, 3], targets[:, 2])], axis=1)
 
 
-def _spread(layout, parts, actions) -> np.ndarray:
-    """Standard deviations of the lateral target (m) and heading (rad) of ``layout`` over
-    the phase samples ``parts`` with their control references ``actions``."""
-    rows = _phase_targets(layout, parts, actions)
+def _spread(rows: list[np.ndarray]) -> np.ndarray:
+    """Standard deviations of the lateral target (m) and heading (rad) over the phase
+    targets ``rows`` (:func:`_phase_targets`)."""
     if not rows:
         return np.zeros(2)
     return _lateral_heading(np.concatenate(rows)).std(axis=0)
 
 
-def _within_spread(layout, parts, actions) -> np.ndarray:
+def _within_spread(rows: list[np.ndarray]) -> np.ndarray:
     """Mean over demonstrations (weighted by samples) of the lateral (m) and heading (rad)
-    standard deviations within each one."""
-    rows = _phase_targets(layout, parts, actions)
+    standard deviations within each one's phase targets ``rows``."""
     if not rows:
         return np.full(2, np.inf)
     weights = np.array([len(r) for r in rows], dtype=float)
@@ -579,13 +582,14 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": (),
                                              "anchor_relative_pose": False})
             acts = [a[r[j][0]:r[j][1]] for a, r in zip(actions, phase_ranges, strict=True)]
-            absolute = _spread(view, parts, acts)
-            relative = _spread(view.model_copy(update={"anchor_relative_pose": True}), parts,
-                               acts)
+            rows = _phase_targets(view, parts, acts)
+            absolute = _spread(rows)
+            relative = _spread(_phase_targets(
+                view.model_copy(update={"anchor_relative_pose": True}), parts, acts))
             if np.all(relative <= 0.5 * absolute):
                 phase = phase.model_copy(update={"anchor_relative_pose": True})
             if config.hold_pose and j > 0 and not phase.anchor_x_absolute and \
-                    np.all(_within_spread(view, parts, acts) <= HOLD_SPREAD_RATIO * absolute):
+                    np.all(_within_spread(rows) <= HOLD_SPREAD_RATIO * absolute):
                 phase = phase.model_copy(update={"anchor_hold_pose": True})
         if config.x_envelope:
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
