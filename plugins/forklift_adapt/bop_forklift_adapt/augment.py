@@ -166,8 +166,8 @@ def _finish(recorder: SkillRecorder, source: Demonstration, target: str, source_
 
 
 def _drive(demo: Demonstration, cfg: SimulatorConfig, begin: Planar, goal: Planar,
-           ignore: tuple[str, ...]) -> tuple[SkillRecorder, Planar]:
-    """Drive from vehicle pose ``begin`` to ``goal``; the recorder and the start used."""
+           ignore: tuple[str, ...]) -> SkillRecorder:
+    """Drive from vehicle pose ``begin`` to ``goal``; the recorder of the drive."""
     lift = float(demo.metadata.get("lift", 0.0))
     sim = replay_simulator(demo, cfg, begin, float(_row(demo, "forks", 0)[1]))
     recorder = SkillRecorder(sim, "navigate")
@@ -177,7 +177,7 @@ def _drive(demo: Demonstration, cfg: SimulatorConfig, begin: Planar, goal: Plana
                                   tolerance=(0.25, 0.12))
     if not result.reached:
         raise ControlError(f"navigation ended {result.error} off the goal")
-    return recorder, begin
+    return recorder
 
 
 def project_navigation(demo: Demonstration, target_place: str,
@@ -196,13 +196,13 @@ def project_navigation(demo: Demonstration, target_place: str,
         pose_of_planar(places[target_place].tuple), robot_start=pose_of_planar(start))
     goal_planar = planar_of_matrix(goal_pose.as_matrix())
     try:
-        recorder, begin = _drive(demo, cfg, start, goal_planar,
-                                 tuple(demo.metadata.get("carried", [])))
+        recorder = _drive(demo, cfg, start, goal_planar,
+                          tuple(demo.metadata.get("carried", [])))
     except ControlError as exc:
         raise ControlError(f"projecting {demo.id!r} onto {target_place!r}: {exc}") from exc
     return _finish(recorder, demo, target_place, destination, [target_place, source_place],
                    {"place": target_place, "source_place": source_place,
-                    "start_vehicle": list(begin), "goal_vehicle": list(goal_planar)})
+                    "start_vehicle": list(start), "goal_vehicle": list(goal_planar)})
 
 
 def project_navigation_source(demo: Demonstration, new_source: str,
@@ -230,7 +230,7 @@ def project_navigation_source(demo: Demonstration, new_source: str,
         pose_of_planar(places[new_source].tuple), target_goal=pose_of_planar(goal))
     begin = planar_of_matrix(remapped.as_matrix())
     try:
-        recorder, begin = _drive(demo, cfg, begin, goal, carried)
+        recorder = _drive(demo, cfg, begin, goal, carried)
     except ControlError as exc:
         raise ControlError(f"projecting the start of {demo.id!r} onto {new_source!r}: "
                            f"{exc}") from exc
