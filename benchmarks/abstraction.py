@@ -8,7 +8,7 @@ peak memory. Also times planning the paper's 8-operator forklift task (including
 start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
-        [--only REGEX] [--verbose]
+        [--only REGEX] [--threads 1] [--verbose]
 """
 
 from __future__ import annotations
@@ -49,6 +49,9 @@ def main() -> int:
     parser.add_argument("--graphs", type=Path, default=SHARED)
     parser.add_argument("--time-limit", type=float, default=120.0)
     parser.add_argument("--only", default=None, help="run only families matching this regex")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="clingo threads per solve (default 1: on a shared 2-core machine "
+                             "a second thread mostly competes for the same core)")
     parser.add_argument("--verbose", action="store_true",
                         help="print the solver's search trace (tiers, grounding, solving "
                              "seconds, refutations), to see where the time goes")
@@ -65,7 +68,7 @@ def main() -> int:
     for family, graphs in fams.items():
         if args.only and not re.search(args.only, family):
             continue
-        solver = ASPAbstractionSolver()
+        solver = ASPAbstractionSolver(threads=args.threads)
         start = time.perf_counter()
 
         def trace(message: str, start: float = start) -> None:

@@ -67,9 +67,14 @@ def test_refuted_model_records_its_objects_and_caps_the_next_search():
     progress: list[str] = []
     # the conflict diagnosis (a large solve on blocks4ops_3) is not under test here
     solver._no_model_error = lambda *args: AbstractionError("no model (diagnosis skipped)")
-    with pytest.raises(AbstractionError):  # two seconds are too few for the right model
-        solver.solve([small], verify_graphs=[large], time_limit_s=2.0, assume_complete=True,
+    # the balls of blocks4ops_3 (with their boundary out-degrees) refute the 2-object
+    # models one by one before the whole graph leads; whether the right model then comes
+    # within the time limit is not under test here
+    try:
+        solver.solve([small], verify_graphs=[large], time_limit_s=8.0, assume_complete=True,
                      progress=progress.append)
+    except AbstractionError:
+        pass
     # the first model (2 objects on blocks4ops_2) was refuted by blocks4ops_3
     assert any("refuted by blocks4ops_3" in line for line in progress)
     assert solver._refuted_objects[small.name] == 2

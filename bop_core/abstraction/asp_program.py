@@ -39,6 +39,9 @@ class GraphFacts:
     instance: int
     complete_nodes: set[int] | None = None  # None: every node is complete
     object_range: tuple[int, int] = (1, 1)  # (min, max) objects; min == max pins the count
+    #: (node, label) -> out-degree in the whole graph this one is a ball of, for nodes
+    #: that are not complete here (their edges leaving the ball are known to exist)
+    full_degrees: dict[tuple[int, str], int] = field(default_factory=dict)
 
 
 def spanning_forest(graph: TransitionGraph) -> tuple[list[int], list[tuple[int, str, int]]]:
@@ -83,6 +86,8 @@ def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
             facts.append(f"complete({i},{n}).")
     for e in spec.graph.edges:
         facts.append(f"edge({i},{e.source},{e.target},{label_ids[e.label]}).")
+    facts += [f"fulldeg({i},{n},{label_ids[lab]},{d})."
+              for (n, lab), d in sorted(spec.full_degrees.items()) if n not in complete]
     roots, tree = spanning_forest(spec.graph)
     facts += [f"troot({i},{r})." for r in roots]
     facts += [f"tree({i},{a},{b},{label_ids[lab]})." for a, lab, b in tree]

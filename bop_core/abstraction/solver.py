@@ -27,7 +27,10 @@ The search runs an outer loop over small hyperparameters, cheapest first:
   only (binary schema atoms need two distinct parameters), which keeps their grounding
   small.
   When a verification graph refutes the model, it joins the learning set (the
-  learner-strips practice of learning on small instances and verifying on larger ones).
+  learner-strips practice of learning on small instances and verifying on larger ones):
+  first a ball around its node 0 whose boundary nodes keep their out-degrees in the whole
+  graph (``boundary_degrees``); the refuted model's tier is then tried first, and tiers
+  that add only predicates over its parameters and objects come later.
 
 Partial graphs (paper 6.1.1): with ``assume_complete=False`` (or when no model makes the
 observed graph complete), every observed edge must be explained but the model may add
@@ -65,7 +68,8 @@ from bop_core.planning.model import Atom, Domain
 Progress = Callable[[str], None]
 _run_clingo = run_clingo  # one-shot solve (kept under its former name)
 __all__ = ["ASPAbstractionSolver", "CallOutcome", "SearchConfig", "ball_subgraph",
-           "check_graph", "grounding_estimate", "simplify_domain", "unobserved_transitions"]
+           "boundary_degrees", "check_graph", "grounding_estimate", "simplify_domain",
+           "unobserved_transitions"]
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,24 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
     for (_, label), d in degree.items():
         out[label] = max(out.get(label, 0), d)
     return out
+
+
+def _label_parameters(domain: Domain, labels: Sequence[str]) -> tuple[int, ...]:
+    """The parameter count of each label's action in ``domain``, in ``labels`` order."""
+    from bop_core.abstraction.asp_program import pddl_identifier
+
+    counts = {a.name: len(a.parameters) for a in domain.actions}
+    return tuple(counts.get(pddl_identifier(lab), 0) for lab in labels)
+
+
+def _within_shape(config: SearchConfig, shape: tuple[int, Sequence[int]] | None) -> bool:
+    """Whether ``config`` has at most ``shape``'s objects and gives no label more
+    parameters than ``shape``'s per-label counts (``shape`` None: False)."""
+    if shape is None:
+        return False
+    objects, parameters = shape
+    return config.objects <= objects and all(
+        config.arity_bound(i) <= k for i, k in enumerate(parameters))
 
 
 def grounding_estimate(edges: int, config: SearchConfig, pred_arity: int,
@@ -200,6 +222,18 @@ def ball_subgraph(graph: TransitionGraph, radius: int) -> tuple[TransitionGraph,
         elif e.source in inside:
             complete.discard(e.source)
     return sub, complete
+
+
+def boundary_degrees(graph: TransitionGraph, sub: TransitionGraph,
+                     complete: set[int]) -> dict[tuple[int, str], int]:
+    """Out-degree per label in ``graph`` of the nodes of its ball ``sub`` that are not
+    ``complete`` there (their edges leaving the ball are known; ``strips.lp`` fulldeg/4)."""
+    open_nodes = set(sub.nodes) - complete
+    degrees = {(n, lab): 0 for n in open_nodes for lab in graph.labels}
+    for e in graph.edges:
+        if e.source in open_nodes:
+            degrees[(e.source, e.label)] += 1
+    return degrees
 
 
 def unobserved_transitions(domain: Domain, graph: TransitionGraph,
@@ -317,7 +351,10 @@ class ASPAbstractionSolver:
         self.defer_passes = defer_passes
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
+        self._refuted_shape: dict[str, tuple[int, tuple[int, ...]]] = {}
+        self._retry: dict[str, SearchConfig] = {}
         self._object_floor: dict[str, int] = {}
+        self._ball_degrees: dict[str, dict[tuple[int, str], int]] = {}
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -353,10 +390,17 @@ class ASPAbstractionSolver:
         # balls around node 0 of refuting graphs: name -> (radius, nodes that keep the
         # completeness constraint)
         self._balls: dict[str, tuple[int, set[int]]] = {}
+        # ball name -> out-degrees in the refuting graph of its boundary nodes
+        self._ball_degrees: dict[str, dict[tuple[int, str], int]] = {}
         self._refuted: dict[tuple, set[SearchConfig]] = {}
         # leading graph name -> objects of the last model it learned that a larger graph
         # refuted (the object cap of the next search, _object_cap)
         self._refuted_objects = {}
+        # leading graph name -> objects and per-label parameters (label order) of that
+        # refuted model (_configs' refuted_shape)
+        self._refuted_shape = {}
+        # leading graph name -> the tier of that refuted model (_search tries it first)
+        self._retry: dict[str, SearchConfig] = {}
         # graph name -> one more than the objects of the refuted model learned on a smaller
         # graph before this one led the learning set (_configs' object_floor)
         self._object_floor = {}
@@ -422,6 +466,9 @@ class ASPAbstractionSolver:
                 if found is None:
                     refuted = g
                     self._refuted_objects[learning[0].name] = len(objects[learning[0].name])
+                    self._refuted_shape[learning[0].name] = (
+                        len(objects[learning[0].name]), _label_parameters(model.domain, labels))
+                    self._retry[learning[0].name] = SearchConfig(**search_stats["config"])
                     break
                 states[g.name], objects[g.name] = found
             if refuted is None:
@@ -489,6 +536,7 @@ class ASPAbstractionSolver:
         if previous is not None:
             learning.remove(previous)
             del self._balls[previous.name]
+            self._ball_degrees.pop(previous.name, None)
         if len(ball.nodes) >= len(refuted.nodes):
             # the whole graph leads the learning set (the tiers' object count is its own);
             # smaller whole graphs go back to be verified first: a joint solve is much
@@ -509,6 +557,7 @@ class ASPAbstractionSolver:
                          + (f", verifying on {[g.name for g in smaller]}" if smaller else ""))
         else:
             self._balls[ball.name] = (radius, interior)
+            self._ball_degrees[ball.name] = boundary_degrees(refuted, ball, interior)
             learning.append(ball)
             tried.append(f"model refuted by {refuted.name}; re-learning with its "
                          f"{len(ball.nodes)} nodes within {radius} steps of node 0")
@@ -520,7 +569,8 @@ class ASPAbstractionSolver:
                  hinted: bool = False, labels: Sequence[str] | None = None,
                  label_edges: Sequence[int] = (),
                  others: Sequence[tuple[TransitionGraph, int]] = (),
-                 object_cap: int | None = None, object_floor: int = 0
+                 object_cap: int | None = None, object_floor: int = 0,
+                 refuted_shape: tuple[int, Sequence[int]] | None = None
                  ) -> list[tuple[SearchConfig, float]]:
         """Every tier of upper bounds ``(n, p, k)`` that the graph does not rule out, with
         its search cost estimate, cheapest first; inside a tier the solver minimises.
@@ -538,7 +588,13 @@ class ASPAbstractionSolver:
         fewer groundings than a label's out-degree, or an estimated ground program above
         ``max_ground_size``) are listed in ``skipped`` without a solver call. Tiers with
         more objects than ``object_cap`` or fewer than ``object_floor`` are deferred (cost
-        times ``budget_growth ** defer_passes``).
+        times ``budget_growth ** defer_passes``), and so are, with ``refuted_shape`` (the
+        objects and per-label parameters, in ``labels`` order, of a model a larger graph
+        refuted), the tiers that give no label more parameters than that model had and
+        have no more objects: they differ from its tier in predicates only, and a larger
+        instance rarely asks for more predicates over the same parameters (blocks3ops: a
+        2-parameter MOVE explains 3 blocks; 4 blocks need MOVE's third parameter, while
+        the tiers with more predicates and two parameters are slow to refute).
         """
         max_n = bounds.num_objects or self.max_objects
         max_p = bounds.max_predicates or self.max_predicates
@@ -570,7 +626,8 @@ class ASPAbstractionSolver:
                                                edges or len(graph.edges), bound, label_edges,
                                                others)
                         if cost is not None and (object_cap is not None and n > object_cap
-                                                 or n < object_floor):
+                                                 or n < object_floor
+                                                 or _within_shape(config, refuted_shape)):
                             cost *= self.budget_growth ** self.defer_passes
                         if cost is not None:
                             out.append((config, cost))
@@ -670,7 +727,8 @@ class ASPAbstractionSolver:
                                 others=[(g, 0 if bounds.num_objects or self._graph_hints(g.name)
                                          else self.extra_objects) for g in learning[1:]],
                                 object_cap=self._object_cap(learning[0]),
-                                object_floor=self._object_floor.get(learning[0].name, 0))
+                                object_floor=self._object_floor.get(learning[0].name, 0),
+                                refuted_shape=self._refuted_shape.get(learning[0].name))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
         if not configs:
             return None, {}
@@ -689,20 +747,38 @@ class ASPAbstractionSolver:
         # iterative deepening over a cost budget: pass j tries the maximal tiers of cost
         # <= budget_j (budget growing by budget_growth per pass from the cheapest tier's,
         # so few wide passes instead of many narrow ones) plus the timed-out tiers
-        # still grounded, each for up to call_time_s * 2**(j-2) seconds in rounds of
-        # doubling slices, cheapest first
+        # still grounded, each for up to call_time_s * 2**(h-2) seconds (h: the earlier
+        # passes in which a tier ran out of time) in rounds of doubling slices, cheapest
+        # first
         budget, top = configs[0][1], configs[-1][1]
         cost_of = dict(configs)
-        passes = 0
+        retry = self._retry.pop(learning[0].name, None)
+        first_try = None
+        if retry is not None and (retry not in cost_of or retry in refuted
+                                  or self._implied(retry, refuted)):
+            retry = None
+        hard_passes = 0  # passes in which some call ran out of time
         while True:
             frontier = self._frontier(configs, budget, refuted)
             todo = sorted(set(frontier) | {c for c in grounded if c not in refuted
                                            and not self._implied(c, refuted)},
                           key=lambda c: (cost_of[c], c.objects, c.predicates))
+            if retry is not None:
+                # the tier of the model refuted with this leading graph goes first, once:
+                # on the wider learning set it is refuted or gives a model that fits the
+                # refuting graph's neighbourhood too (blocks3ops: a model of the 13-node
+                # ball's tier, refuted, and then the right one with the 49-node ball)
+                todo = [retry] + [c for c in todo if c != retry]
+                first_try, retry = retry, None
             if not todo and budget >= top:
                 break
-            call_time = self.call_time_s * 2.0 ** (passes - 2)
-            passes += 1
+            # the call time doubles with every pass in which a tier ran out of time, not
+            # with every pass: the cheap passes that refute all their tiers in fractions
+            # of a second would otherwise leave a pass of hard tiers 40 s per tier
+            # (blocks4ops_3 leading: its fifth pass held four hard tiers for 50 s
+            # before the pass with the easy 5-predicate tier came)
+            call_time = self.call_time_s * 2.0 ** (hard_passes - 2)
+            hard = False
             budget *= self.budget_growth
             # rounds inside the pass: every tier first gets a short slice, then the
             # timed-out ones (still grounded) are resumed with doubling slices until each
@@ -733,11 +809,16 @@ class ASPAbstractionSolver:
                         if graph_hints is not None:
                             rng = (len(graph_hints.entities), len(graph_hints.entities))
                             programs += hint_facts(i, graph_hints, label_ids)
-                        programs += graph_facts(GraphFacts(g, i, complete_nodes, rng), label_ids)
+                        degrees = self._ball_degrees.get(g.name, {}) if complete else {}
+                        programs += graph_facts(GraphFacts(g, i, complete_nodes, rng, degrees),
+                                                label_ids)
                     if bounds.max_static_predicates is not None:
                         programs.append(f":- #count {{ P : static(P) }} > "
                                         f"{bounds.max_static_predicates}.")
                     limit = min(slice_s, call_time - spent.get(config, 0.0))
+                    if config == first_try:
+                        limit = self.call_time_s  # the retried tier's one long slice
+                        first_try = None
                     limit = limit if remaining is None else min(limit, remaining)
                     optimize, total = self.optimize_time_s, None
                     if len(configs) == 1 and remaining is not None:
@@ -762,6 +843,7 @@ class ASPAbstractionSolver:
                     how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
                     tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s {how}")
                     say(tried[-1])
+                    hard = hard or out.status == "unknown"
                     if out.status == "unknown" and \
                             sum(v for _, v in grounded.values()) + size <= 2 * self.max_ground_size:
                         grounded[config] = (program, size)
@@ -782,6 +864,7 @@ class ASPAbstractionSolver:
                                  "ground_s": round(out.ground_s, 3)}
                         return out.model, stats
                 queue, slice_s = again, slice_s * 2
+            hard_passes += hard
         return None, {}
 
     @staticmethod
@@ -873,7 +956,9 @@ class ASPAbstractionSolver:
                         self.max_ground_size:
                     break
                 programs = bound_facts(labels, len(domain.predicates), 2, max_k)
-                programs += graph_facts(GraphFacts(sub, 1, complete, (n, n)), label_ids)
+                programs += graph_facts(GraphFacts(sub, 1, complete, (n, n),
+                                                   boundary_degrees(graph, sub, complete)),
+                                        label_ids)
                 programs += fixed_model_facts(domain, labels)
                 last = index == len(balls) - 1
                 found, status = self._cegar_root(programs, labels, graph, domain, n,

@@ -118,11 +118,10 @@ gatom(I,P,O,O2) :- obj(I,O), obj(I,O2), parity(P,2).
 1 { tmap(I,N,M,L,(A,B,C)) : tup(I,L,(A,B,C)), hfit(I,N,M,L,1,A), hfit(I,N,M,L,2,B),
                                 hfit(I,N,M,L,3,C) } 1 :- tree(I,N,M,L).
 emap(I,N,M,L,T) :- tmap(I,N,M,L,T).
-% (the deletes of the tree edge are collected per edge first, so inertia grounds over
-% tree edges x ground atoms, not tree edges x groundings x ground atoms)
-tdel(I,N,M,P,O1,O2) :- tmap(I,N,M,L,T), delg(I,L,T,P,O1,O2).
-val(I,M,P,O1,O2) :- tmap(I,N,M,L,T), addg(I,L,T,P,O1,O2).
-val(I,M,P,O1,O2) :- tree(I,N,M,L), val(I,N,P,O1,O2), not tdel(I,N,M,P,O1,O2).
+% (the effects of an edge's grounding, eadd/7 and edel/7 below, are collected per edge,
+% so inertia grounds over tree edges x ground atoms)
+val(I,M,P,O1,O2) :- tree(I,N,M,L), eadd(I,N,M,L,P,O1,O2).
+val(I,M,P,O1,O2) :- tree(I,N,M,L), val(I,N,P,O1,O2), not edel(I,N,M,L,P,O1,O2).
 % Object symmetry: without hints or types, objects are interchangeable, so only models
 % whose objects are numbered in order of first use along the tree groundings (tord/3:
 % breadth-first position of the tree edge into a node; positions 3T+K for parameter K)
@@ -155,8 +154,6 @@ notapp(I,N,L,T) :- node(I,N), tup(I,L,T), pre(L,P,X,Y), targ(T,X,O1), targ(T,Y,O
                    not val(I,N,P,O1,O2).
 app(I,N,L,T) :- node(I,N), tup(I,L,T), not notapp(I,N,L,T).
 
-addg(I,L,T,P,O1,O2) :- add(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
-delg(I,L,T,P,O1,O2) :- del(L,P,X,Y), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 
 % every edge is realised by exactly one applicable grounding (the tree edges by theirs):
 % distinct groundings applicable in one node give distinct successors, so in a complete
@@ -168,32 +165,48 @@ outdeg(I,N,L,D) :- node(I,N), label(L), D = #count { M : edge(I,N,M,L) }.
 mapped(I,N,M,L) :- emap(I,N,M,L,_).
 :- edge(I,N,M,L), not drop(I,N,M,L), not mapped(I,N,M,L).
 :- emap(I,N,M,L,T), not app(I,N,L,T).
-% ... whose successor is exactly M (add wins over delete, as in PDDL). An atom that
-% changes along the edge must be an effect: it may only mention the grounding's objects
-% (moved/4 against tobj/2), and among the atoms over those objects (tatom/4) the
-% changed ones are effects. This grounds over edges x groundings x (atoms over at most
-% three objects) instead of edges x groundings x all ground atoms.
-tobj(T,O) :- targ(T,X,O), X > 0.
-tatom(T,P,0,0) :- tup(_,_,T), parity(P,0).
-tatom(T,P,O,0) :- tobj(T,O), parity(P,1).
-tatom(T,P,O1,O2) :- tobj(T,O1), tobj(T,O2), parity(P,2).
+% ... whose successor is exactly M (add wins over delete, as in PDDL). The grounding of
+% an edge enters through its parameter bindings (ebind/6: parameter X is object O), and
+% its ground effects (eadd/7, edel/7) are derived from the lifted effects and those
+% bindings, so the successor constraints ground over edges x ground atoms, and the
+% effect rules over edges x schema atoms x bindings, not over edges x groundings x
+% atoms. An atom that changes along the edge must be an effect, so it may only mention
+% the grounding's objects (moved/4 against eused/5: implied, but it prunes groundings
+% early).
+ebind(I,N,M,L,X,O) :- emap(I,N,M,L,T), targ(T,X,O), X > 0.
+eused(I,N,M,L,O) :- ebind(I,N,M,L,_,O).
+eadd(I,N,M,L,P,0,0) :- mapped(I,N,M,L), add(L,P,0,0).
+eadd(I,N,M,L,P,O,0) :- add(L,P,X,0), X > 0, ebind(I,N,M,L,X,O).
+eadd(I,N,M,L,P,O1,O2) :- add(L,P,X,Y), Y > 0, ebind(I,N,M,L,X,O1), ebind(I,N,M,L,Y,O2).
+edel(I,N,M,L,P,0,0) :- mapped(I,N,M,L), del(L,P,0,0).
+edel(I,N,M,L,P,O,0) :- del(L,P,X,0), X > 0, ebind(I,N,M,L,X,O).
+edel(I,N,M,L,P,O1,O2) :- del(L,P,X,Y), Y > 0, ebind(I,N,M,L,X,O1), ebind(I,N,M,L,Y,O2).
 up(I,N,M,P,O1,O2) :- edge(I,N,M,_), gatom(I,P,O1,O2), val(I,M,P,O1,O2),
                      not val(I,N,P,O1,O2).
 down(I,N,M,P,O1,O2) :- edge(I,N,M,_), gatom(I,P,O1,O2), not val(I,M,P,O1,O2),
                        val(I,N,P,O1,O2).
 moved(I,N,M,O) :- up(I,N,M,_,O,_), O > 0.    moved(I,N,M,O) :- up(I,N,M,_,_,O), O > 0.
 moved(I,N,M,O) :- down(I,N,M,_,O,_), O > 0.  moved(I,N,M,O) :- down(I,N,M,_,_,O), O > 0.
-:- emap(I,N,M,L,T), moved(I,N,M,O), not tobj(T,O).
-:- emap(I,N,M,L,T), tatom(T,P,O1,O2), up(I,N,M,P,O1,O2), not addg(I,L,T,P,O1,O2).
-:- emap(I,N,M,L,T), tatom(T,P,O1,O2), down(I,N,M,P,O1,O2), not delg(I,L,T,P,O1,O2).
-:- emap(I,N,M,L,T), addg(I,L,T,P,O1,O2), not val(I,M,P,O1,O2).
-:- emap(I,N,M,L,T), delg(I,L,T,P,O1,O2), not addg(I,L,T,P,O1,O2), val(I,M,P,O1,O2).
+:- mapped(I,N,M,L), moved(I,N,M,O), not eused(I,N,M,L,O).
+:- mapped(I,N,M,L), up(I,N,M,P,O1,O2), not eadd(I,N,M,L,P,O1,O2).
+:- mapped(I,N,M,L), down(I,N,M,P,O1,O2), not edel(I,N,M,L,P,O1,O2).
+:- eadd(I,N,M,L,P,O1,O2), not val(I,M,P,O1,O2).
+:- edel(I,N,M,L,P,O1,O2), not eadd(I,N,M,L,P,O1,O2), val(I,M,P,O1,O2).
 
 % completeness: every applicable grounding in a complete node realises an edge
 realised(I,N,L,T) :- emap(I,N,_,L,T).
 :- complete(I,N), app(I,N,L,T), not realised(I,N,L,T).
+% A ball's boundary node (fulldeg/4: its out-degree per label in the whole graph the
+% ball was cut from) is not complete here, but its edges leaving the ball exist: as in a
+% complete node, its applicable groundings are exactly as many as its edges there
+% (each realises one distinct edge of the whole graph). The realised ones are the
+% ball's edges; the rest leave the ball and are not counted as unobserved.
+#defined fulldeg/4.
+bounded(I,N) :- fulldeg(I,N,_,_).
+:- fulldeg(I,N,L,D), not D { app(I,N,L,T) : tup(I,L,T) } D, not soft.
 % open nodes: count applicable groundings that realise no observed edge
-unobserved(I,N,L,T) :- node(I,N), not complete(I,N), app(I,N,L,T), not realised(I,N,L,T).
+unobserved(I,N,L,T) :- node(I,N), not complete(I,N), not bounded(I,N), app(I,N,L,T),
+                       not realised(I,N,L,T).
 
 % ---------------------------------------------------------------- preferences
 #minimize { 1@3,I,N,L,T : unobserved(I,N,L,T) }.

@@ -281,10 +281,14 @@ class OperatorVariability(BaseModel):
     skip_approach_within: tuple[float, float, float] = REACHED_WITHIN
     #: Record the load's approach as one navigation goal (phase ``approach_goal`` at the
     #: navigation reference level; the learned load then starts with a goal phase that
-    #: the navigation module executes). Off by default: on the 10-demonstration cycle it
-    #: scored lower (10 trials: 0 % strong / 30 % soft against 10 % / 40 % without): the
-    #: line drive after a learned goal still drove into the pallet face.
-    approach_as_goal: bool = False
+    #: the navigation module executes, and its line drive starts where an operator's
+    #: does). Without it the learned load had to drive the evaluation's reset offsets
+    #: (sigma 0.4 m / 15 deg, beyond the demonstrations' 0.25 m / 7 deg) along the
+    #: pallet's line itself: at 15-22 deg its on-the-line target lay behind both axles,
+    #: the vehicle reversed away from the pallet and the load never finished (14 of 15
+    #: failures at n = 5, 50 trials). On the 10-demonstration cycle (50 trials):
+    #: 88 % / 92 % strong / soft without, 96 % / 100 % with it.
+    approach_as_goal: bool = True
 
 
 def operator_params(rng: np.random.Generator, variability: OperatorVariability

@@ -10,12 +10,15 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   exactly from the places, whose relative ``z`` is minus the tip height;
 - **normalization floor** (:data:`OBSERVATION_MIN_HALF_RANGE`): a dimension that barely
   varies in the demonstrations is not blown up to ``[-1, 1]``;
-- **trimmed approach** (:data:`TRIMMED_PHASES`): the operator's load and unload start with
-  a Hybrid A* re-plan of the approach by the navigation module even when the forklift
-  already stands within a few centimetres of the pre-insertion pose (8 of 10 load and 10 of
-  10 unload demonstrations back up and come forward again); those maneuvers are not a
-  function of the pose and the learned skill averaged them into aimless swerving. The
-  skill is learned from the line drive on (align / place) and starts with it;
+- **trimmed approach** (:data:`TRIMMED_PHASES`): the operator's unload starts with a
+  Hybrid A* re-plan of the approach by the navigation module even when the forklift
+  already stands within a few centimetres of the pre-drop pose (10 of 10 unload
+  demonstrations back up and come forward again); those maneuvers are not a function of
+  the pose and the learned skill averaged them into aimless swerving. The unload is
+  learned from the line drive on (place) and starts with it. The load's approach is
+  recorded as one navigation goal instead (``OperatorVariability.approach_as_goal``): its
+  goal phase asks the navigation module for the pre-insertion pose, in the pallet's
+  frame, and the line drive (align) starts from there as in the demonstrations;
 - **anchored actions** (:mod:`bop_core.skills.anchored`): the policy predicts the fork-tip
   target in the frame of the pallet (load), the drop-off place (unload) or the target place
   (navigate), where the operator's line drives ask for one target (on the centre line,
@@ -35,9 +38,8 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
 - **corrective copies** (:class:`~bop_core.skills.corrective.CorrectiveAugmentation`,
   lateral and heading offsets only: an along-track offset would teach to drive back to
   where the demonstration was at that time);
-- **one phase** per default-level part: navigate, load (after its goal phase when the
-  operator records the approach as a navigation goal,
-  ``OperatorVariability.approach_as_goal``, off by default), two for unload (place |
+- **one phase** per default-level part: navigate, load (after its goal phase, the
+  approach), two for unload (place |
   lower + retract): on the load the change points still split inside the line drive in
   a third of the demonstrations, so more load phases would train termination on
   inconsistent events;
@@ -104,10 +106,11 @@ FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
 PHASE_THRESHOLDS: dict[str, dict[int, float]] = {}
 #: Recorded phases of the operator's controller that re-plan the approach with the
 #: navigation module per period (``Demonstration.metadata["phases"]``); skills are learned
-#: after them. With the approach recorded as a navigation goal (``approach_goal``, see
-#: ``OperatorVariability.approach_as_goal``) train with ``trim_leading_phases=
-#: ("approach",)``: trimming a load's ``retry`` would also cut the goal phase before it.
-TRIMMED_PHASES = ("approach", "retry")
+#: after them. The load records its first approach as a navigation goal
+#: (``approach_goal``, kept: it is the load's goal phase); a load's ``retry`` (a second
+#: approach after backing off a misaligned line drive) is not trimmed, since that would
+#: also cut the goal phase before it.
+TRIMMED_PHASES = ("approach",)
 #: Smallest half range (m, or unitless for rotation entries) of the observation
 #: normalization: dims that barely vary in the demonstrations stay small inputs.
 OBSERVATION_MIN_HALF_RANGE = 0.05

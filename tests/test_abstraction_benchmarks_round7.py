@@ -1,0 +1,201 @@
+"""Round 7 of the abstraction search on the learner-strips graphs (../shared/graphs).
+
+A ball of a refuting graph knows the whole graph's out-degrees of its boundary nodes
+(fulldeg/4); the successor constraints ground per edge over the grounding's parameter
+bindings; after a refutation the refuted model's tier is retried first and tiers that
+only add predicates over the refuted parameters are deferred; the call time grows only
+with passes in which a tier ran out of time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import clingo
+import pytest
+from test_abstraction_benchmarks_round4 import LABELS, _blocks3_domain  # tests/ is on sys.path
+
+from bop_core.abstraction import solver as solver_module
+from bop_core.abstraction.asp_program import (
+    GraphFacts,
+    bound_facts,
+    encoding_path,
+    fixed_model_facts,
+    graph_facts,
+)
+from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram
+from bop_core.abstraction.solver import (
+    ASPAbstractionSolver,
+    SearchConfig,
+    ball_subgraph,
+    boundary_degrees,
+)
+from bop_core.abstraction.types import AbstractionBounds
+from bop_core.abstraction.verify import verify_abstraction
+from bop_core.graph.io import read_graph
+from bop_core.graph.model import TransitionGraph
+
+GRAPHS = Path(__file__).resolve().parents[1].parent / "shared" / "graphs"
+needs_graphs = pytest.mark.skipif(not GRAPHS.is_dir(), reason=f"no benchmark graphs in {GRAPHS}")
+
+
+@needs_graphs
+def test_boundary_degrees_are_the_whole_graphs_out_degrees_of_open_nodes():
+    graph = read_graph(GRAPHS / "blocks3ops_4.lp")
+    ball, interior = ball_subgraph(graph, 1)
+    degrees = boundary_degrees(graph, ball, interior)
+    open_nodes = set(ball.nodes) - interior
+    assert open_nodes and {n for n, _ in degrees} == open_nodes
+    for n in open_nodes:
+        for lab in graph.labels:
+            assert degrees[(n, lab)] == sum(1 for e in graph.edges
+                                            if e.source == n and e.label == lab)
+    # some boundary node has edges leaving the ball (else the constraint would be void)
+    assert any(degrees[(n, lab)] > sum(1 for e in ball.edges if e.source == n and e.label == lab)
+               for n, lab in degrees)
+
+
+def _fixed_solve(ball: TransitionGraph, interior: set[int], degrees, objects: int) -> bool:
+    ids = {lab: k for k, lab in enumerate(LABELS, start=1)}
+    programs = bound_facts(LABELS, 3, 2, 3)
+    programs += graph_facts(GraphFacts(ball, 1, interior, (objects, objects), degrees), ids)
+    programs += fixed_model_facts(_blocks3_domain(), LABELS)
+    ctl = clingo.Control(["--opt-mode=ignore"])
+    ctl.load(encoding_path("strips.lp"))
+    ctl.load(encoding_path("fixed_model.lp"))
+    ctl.add("base", [], "\n".join(programs))
+    ctl.ground([("base", [])])
+    return bool(ctl.solve().satisfiable)
+
+
+@needs_graphs
+def test_the_boundary_out_degrees_keep_the_right_model_and_bind_it():
+    graph = read_graph(GRAPHS / "blocks3ops_4.lp")
+    ball, interior = ball_subgraph(graph, 1)
+    degrees = boundary_degrees(graph, ball, interior)
+    # the blocks model explains the ball with its true boundary degrees (4 blocks) ...
+    assert _fixed_solve(ball, interior, degrees, 4)
+    # ... and no longer once a boundary node is said to have one more MOVE edge: the
+    # applicable groundings of an open node are counted as in a complete node
+    node = min(n for n, _ in degrees)
+    wrong = dict(degrees)
+    wrong[(node, "MOVE")] += 1
+    assert not _fixed_solve(ball, interior, wrong, 4)
+    # without degrees the open node is unconstrained
+    assert _fixed_solve(ball, interior, {}, 4)
+
+
+@needs_graphs
+def test_the_right_blocks3ops_tier_with_the_wider_ball_gives_a_model_of_four_blocks():
+    # learning set of the search after two refutations: blocks3ops_3 and the 49-node
+    # ball of blocks3ops_4 (one object more); the model must explain the whole graph
+    small, large = (read_graph(GRAPHS / f"blocks3ops_{n}.lp") for n in (3, 4))
+    ball, interior = ball_subgraph(large, 2)
+    ids = {lab: k for k, lab in enumerate(LABELS, start=1)}
+    programs = bound_facts(LABELS, 3, 2, 3, (3, 2, 2))
+    programs += graph_facts(GraphFacts(small, 1, None, (1, 3)), ids)
+    programs += graph_facts(GraphFacts(ball, 2, interior, (1, 4),
+                                       boundary_degrees(large, ball, interior)), ids)
+    out = GroundedProgram(programs, [encoding_path("strips.lp")], threads=1).solve(
+        LABELS, 40.0, 2.0, "blocks")
+    assert out.status == "sat"
+    assert [len(a.parameters) for a in out.model.domain.actions] == [3, 2, 2]
+    found = ASPAbstractionSolver().find_valuation(out.model.domain, LABELS, large,
+                                                  max_objects=6)
+    assert found is not None
+    states, objects = found
+    assert verify_abstraction(large, out.model.domain, objects, states).ok
+
+
+@needs_graphs
+def test_tiers_within_the_refuted_shape_come_after_those_with_more_parameters():
+    graph = read_graph(GRAPHS / "blocks3ops_3.lp")
+    solver = ASPAbstractionSolver()
+
+    def rank(shape) -> list[SearchConfig]:
+        return [c for c, _ in solver._configs(graph, AbstractionBounds(), [], labels=LABELS,
+                                              object_cap=3, refuted_shape=shape)]
+
+    plain, shaped = rank(None), rank((3, (2, 2, 2)))
+    right = SearchConfig(3, 3, 3, (3, 2, 2))
+    more_predicates = [SearchConfig(3, 4, 2), SearchConfig(3, 7, 2)]
+    assert all(plain.index(c) < plain.index(right) for c in more_predicates[:1])
+    assert all(shaped.index(c) > shaped.index(right) for c in more_predicates)
+    assert sorted(map(str, plain)) == sorted(map(str, shaped))  # deferred, not dropped
+    # a tier with more objects than the refuted model is not within its shape
+    assert not solver_module._within_shape(SearchConfig(4, 3, 2), (3, (2, 2, 2)))
+    assert solver_module._within_shape(SearchConfig(2, 5, 2), (3, (2, 2, 2)))
+
+
+class _Program:
+    """A grounded tier that records its solve calls (tier, limit): tiers with one
+    predicate are unsatisfiable at once, others run out of time but the one with
+    ``_Program.sat_predicates`` predicates has a model."""
+
+    calls: list[tuple[int, float]] = []
+    sat_predicates = 3
+
+    def __init__(self, programs, files, threads):
+        import re
+
+        self.predicates = int(re.search(r"pslot\(1\.\.(\d+)\)", "\n".join(programs)).group(1))
+        self.ground_s = 0.0
+
+    def solve(self, labels, call_time_s, optimize_time_s, domain_name, total_s=None):
+        from types import SimpleNamespace
+
+        _Program.calls.append((self.predicates, call_time_s))
+        if self.predicates == 1:
+            return CallOutcome(status="unsat", seconds=0.01)
+        if self.predicates != _Program.sat_predicates:
+            return CallOutcome(status="unknown", seconds=call_time_s)
+        model = SimpleNamespace(cost=[1], unobserved=0, objects={}, node_states={},
+                                edge_groundings={})
+        return CallOutcome(status="sat", model=model, seconds=0.1, first_model_s=0.1,
+                           best_model_s=0.1)
+
+
+def _search(monkeypatch, solver, configs, retry=None):
+    monkeypatch.setattr(solver, "_configs", lambda *a, **k: configs)
+    monkeypatch.setattr(solver_module, "GroundedProgram", _Program)
+    _Program.calls = []
+    solver._balls, solver._refuted, solver._hints = {}, {}, {}
+    graph = TransitionGraph(name="g", labels=["a"])
+    graph.add_node(0)
+    graph.add_node(1)
+    graph.add_edge(0, "a", 1)
+    if retry is not None:
+        solver._retry = {"g": retry}
+    return solver._search([graph], ["a"], AbstractionBounds(), True, None,
+                          lambda _m: None, [])
+
+
+def test_the_refuted_models_tier_is_retried_first_with_a_long_slice(monkeypatch):
+    solver = ASPAbstractionSolver(call_time_s=4.0)
+    cheap, retried = SearchConfig(1, 1, 1), SearchConfig(2, 3, 2)
+    configs = [(cheap, 1.0), (SearchConfig(2, 2, 2), 2.0), (retried, 1000.0)]
+    model, stats = _search(monkeypatch, solver, configs, retry=retried)
+    assert model is not None and stats["config"]["predicates"] == 3
+    # first call: the retried tier (cost far above the first budget), one call_time slice
+    assert _Program.calls[0] == (3, 4.0)
+    assert solver._retry == {}  # only once
+    # without a retry the cheap tiers come first
+    model, _ = _search(monkeypatch, solver, configs)
+    assert _Program.calls[0] == (1, 1.0)
+
+
+def test_call_time_grows_only_with_passes_that_ran_out_of_time(monkeypatch):
+    # five cheap unsatisfiable passes, then a pass with a hard tier and, a pass later, the
+    # tier with a model: the hard tier's first pass allows call_time_s / 4 as in the
+    # first pass, not call_time_s * 2 ** 3
+    solver = ASPAbstractionSolver(call_time_s=4.0)
+    _Program.sat_predicates = 3
+    configs = [(SearchConfig(1, 1, k), 4.0 ** k) for k in range(5)]
+    configs += [(SearchConfig(2, 2, 1), 4.0 ** 5), (SearchConfig(2, 3, 1), 4.0 ** 6)]
+    try:
+        model, _ = _search(monkeypatch, solver, configs)
+    finally:
+        _Program.sat_predicates = 3
+    assert model is not None
+    hard = [limit for p, limit in _Program.calls if p == 2]
+    assert hard and hard[0] == 1.0 and max(hard) <= 2.0
