@@ -55,7 +55,11 @@ class SegmentationConfig(BaseModel):
     velocity before anything else (1 = none). ``noise_floor`` bounds the per-channel noise
     estimate below by this fraction of the channel's standard deviation, so nearly
     noise-free smooth signals are not cut at every small bend. ``jump`` is the breakpoint
-    grid (samples) of the Python searches used for ``l1`` and ``normal``.
+    grid (samples) of the Python searches used for ``l1`` and ``normal``. ``channels``
+    names the action entries (columns of ``Demonstration.actions``) the change points are
+    detected on; None uses all. A platform whose phases are set by a few entries names
+    them (the forklift: the drive ``dx`` and the lift ``dz``), so that steering corrections
+    inside a phase (a side shift re-centring half-way through a retract) cannot cut it.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -68,6 +72,16 @@ class SegmentationConfig(BaseModel):
     noise_floor: float = Field(default=0.05, ge=0.0)
     min_variance_fraction: float = Field(default=0.01, ge=0.0, lt=1.0)
     jump: int = Field(default=1, ge=1)
+    channels: tuple[int, ...] | None = None
+
+    @model_validator(mode="after")
+    def _channels_are_distinct(self) -> SegmentationConfig:
+        if self.channels is not None and (
+                not self.channels or len(set(self.channels)) != len(self.channels)
+                or min(self.channels) < 0):
+            raise ValueError(f"SegmentationConfig.channels must be distinct non-negative "
+                             f"action indices, got {self.channels}")
+        return self
 
 
 class Segmentation(BaseModel):
@@ -206,9 +220,17 @@ def motion_velocity(demo: Demonstration, config: SegmentationConfig) -> np.ndarr
 
     For ``reference="displacement"`` sample ``t`` is ``actions[t] / (times[t] - times[t-1])``
     (the first sample uses the first period); for ``"position"`` it is the central time
-    derivative of the actions. The result is smoothed by ``config.smoothing``.
+    derivative of the actions. The result is smoothed by ``config.smoothing``. Only the
+    entries ``config.channels`` are kept when given (``(T, len(channels))``).
     """
     times, actions = _validated_arrays(demo)
+    if config.channels is not None:
+        if max(config.channels) >= actions.shape[1]:
+            raise DemonstrationError(
+                f"demonstration {demo.id!r} has {actions.shape[1]} action entries; "
+                f"SegmentationConfig.channels {list(config.channels)} names entry "
+                f"{max(config.channels)}")
+        actions = actions[:, list(config.channels)]
     if len(times) < 3:
         raise DemonstrationError(f"demonstration {demo.id!r} has {len(times)} samples; at "
                                  "least 3 are needed to estimate velocity and acceleration")
@@ -401,7 +423,10 @@ def plot_segmentation(demo: Demonstration, segmentation: Segmentation, path: str
             f"samples but demonstration {demo.id!r} has {len(demo.times)}")
     velocity = motion_velocity(demo, config)
     times = np.asarray(demo.times, dtype=float)
-    names = demo.metadata.get("action_names") or [f"a{i}" for i in range(velocity.shape[1])]
+    columns = list(config.channels) if config.channels is not None else \
+        list(range(velocity.shape[1]))
+    names = demo.metadata.get("action_names") or []
+    names = [str(names[c]) if c < len(names) else f"a{c}" for c in columns]
     figure = Figure(figsize=(9, 3.5), layout="constrained")
     FigureCanvasAgg(figure)
     axes = figure.add_subplot()
@@ -409,7 +434,7 @@ def plot_segmentation(demo: Demonstration, segmentation: Segmentation, path: str
         if j % 2:
             axes.axvspan(times[start], times[end - 1], color="0.9", zorder=0)
     for i in range(velocity.shape[1]):
-        axes.plot(times, velocity[:, i], label=str(names[i]) if i < len(names) else f"a{i}")
+        axes.plot(times, velocity[:, i], label=names[i])
     for b in segmentation.breakpoints:
         axes.axvline(times[b], color="k", linestyle="--", linewidth=1)
     axes.set_xlabel("time [s]")

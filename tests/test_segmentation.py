@@ -167,6 +167,28 @@ def test_segment_skill_uses_a_common_phase_count():
     assert all(s.n_phases == 5 and s.penalty is None for s in forced.segmentations)
 
 
+def test_channels_keep_a_steering_correction_from_cutting_a_phase():
+    # entry 0 drives forward then back (the phase change); entries 1 and 2 steer, and
+    # their step half-way through the second phase wins on all entries
+    levels = [[0.6, 0.0, 0.0], [-0.4, 0.0, 0.0], [-0.4, 1.5, 1.0]]
+    demo = piecewise_demo(levels, [60, 50, 50], noise=0.01, seed=3)
+    everything = segment_demonstration(demo, n_phases=2)
+    assert abs(everything.breakpoints[0] - 110) <= 2
+    drive = segment_demonstration(demo, SegmentationConfig(channels=(0,)), n_phases=2)
+    assert abs(drive.breakpoints[0] - 60) <= 2
+
+
+def test_channels_must_name_action_entries(tmp_path):
+    demo = piecewise_demo([[0.5, 0.0], [0.0, 0.4]], [40, 40], 0.02, 1, demo_id="two")
+    with pytest.raises(DemonstrationError, match="'two' has 2 action entries.*entry 5"):
+        segment_demonstration(demo, SegmentationConfig(channels=(0, 5)))
+    with pytest.raises(ValueError, match="distinct non-negative"):
+        SegmentationConfig(channels=(1, 1))
+    out = plot_segmentation(demo, segment_demonstration(demo, SegmentationConfig(channels=(1,))),
+                            tmp_path / "one.png", SegmentationConfig(channels=(1,)))
+    assert out.exists()
+
+
 def test_segment_skill_errors():
     with pytest.raises(DemonstrationError, match="at least one"):
         segment_skill([])
