@@ -199,3 +199,23 @@ def test_call_time_grows_only_with_passes_that_ran_out_of_time(monkeypatch):
     assert model is not None
     hard = [limit for p, limit in _Program.calls if p == 2]
     assert hard and hard[0] == 1.0 and max(hard) <= 2.0
+
+
+@needs_graphs
+def test_a_whole_refuting_graph_leads_with_its_objects_capped_one_above_the_refuted():
+    small, large = (read_graph(GRAPHS / f"blocks4ops_{n}.lp") for n in (2, 3))
+    solver = ASPAbstractionSolver()
+    assert solver._object_cap(large) is None
+    solver._object_floor = {large.name: 3}  # a 2-object model was refuted on blocks4ops_2
+    assert solver._object_cap(large) == 3  # 2 + extra_objects
+    assert ASPAbstractionSolver(extra_objects=2)._object_cap(large) is None
+    wide = ASPAbstractionSolver(extra_objects=2)
+    wide._object_floor = {large.name: 3}
+    assert wide._object_cap(large) == 4
+    labels = sorted({e.label for e in large.edges})
+    ranked = [c for c, _ in solver._configs(large, AbstractionBounds(), [], labels=labels,
+                                            object_cap=3, object_floor=3)]
+    # the easy 3-object tier with spare predicates comes before the 4..14-object tiers
+    easy = SearchConfig(3, 7, 2)
+    assert all(ranked.index(easy) < ranked.index(SearchConfig(n, 2, 2))
+               for n in range(4, 12) if SearchConfig(n, 2, 2) in ranked)

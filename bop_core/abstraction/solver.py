@@ -684,8 +684,16 @@ class ASPAbstractionSolver:
           model's object count. The optimum had that many objects; what the refutation
           asks for is more predicates or parameters, and tiers with many more objects
           ground for seconds each (blocks3ops: 6 and 13 objects before the right 3).
+        - When a whole refuting graph leads after a model with ``m`` objects was refuted on
+          a smaller instance: ``m + extra_objects``, the entities a larger instance adds
+          (as for the balls of refuting graphs; with the object floor ``m + 1`` the
+          tiers with exactly that many objects come first: blocks4ops_3 after 2 objects
+          on blocks4ops_2 spent a pass on tiers of 4 to 14 objects before its 3-object
+          model).
         """
         caps = []
+        if leading.name in self._object_floor:
+            caps.append(self._object_floor[leading.name] - 1 + self.extra_objects)
         if any(len(g.nodes) > len(leading.nodes) for g in self._pending):
             caps.append(len(leading.nodes) - 1)
         if leading.name in self._refuted_objects:
