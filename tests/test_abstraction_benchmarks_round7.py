@@ -219,3 +219,44 @@ def test_a_whole_refuting_graph_leads_with_its_objects_capped_one_above_the_refu
     easy = SearchConfig(3, 7, 2)
     assert all(ranked.index(easy) < ranked.index(SearchConfig(n, 2, 2))
                for n in range(4, 12) if SearchConfig(n, 2, 2) in ranked)
+
+
+@needs_graphs
+def test_applicability_grounds_over_parameter_pairs_and_means_the_same():
+    # the former rule: one notapp/4 rule per node, grounding and schema atom
+    former = ("notapp(I,N,L,T) :- node(I,N), tup(I,L,T), pre(L,P,X,Y), targ(T,X,O1), "
+              "targ(T,Y,O2), not val(I,N,P,O1,O2).")
+    text = Path(encoding_path("strips.lp")).read_text()
+    start = text.index("pfail(I,N,L,X,Y,O1,O2) :-")
+    end = text.index("\n", text.index("notapp(I,N,L,T) :- pfail")) + 1
+    variants = {"pairs": text, "atoms": text[:start] + former + "\n" + text[end:]}
+    graph = read_graph(GRAPHS / "gripper3ops_2x0.lp")
+    labels = sorted(graph.labels)
+    ids = {lab: k for k, lab in enumerate(labels, start=1)}
+    facts = bound_facts(labels, 4, 2, 3, (3, 2, 3)) + graph_facts(
+        GraphFacts(graph, 1, None, (1, 5)), ids)
+    rules = {}
+
+    class Count:
+        def __init__(self):
+            self.rules = 0
+
+        def rule(self, choice, head, body):
+            self.rules += 1
+
+    for name, encoding in variants.items():
+        ctl, count = clingo.Control(), Count()
+        ctl.register_observer(count)
+        ctl.add("base", [], encoding + "\n" + "\n".join(facts))
+        ctl.ground([("base", [])])
+        rules[name] = count.rules
+    assert rules["pairs"] < 0.8 * rules["atoms"]
+    # the same models: the right blocks3ops tier still gives a verified model
+    small = read_graph(GRAPHS / "blocks3ops_3.lp")
+    facts = bound_facts(LABELS, 3, 2, 3, (3, 2, 2)) + graph_facts(
+        GraphFacts(small, 1, None, (1, 3)), {lab: k for k, lab in enumerate(LABELS, 1)})
+    out = GroundedProgram(facts, [encoding_path("strips.lp")], threads=1).solve(
+        LABELS, 20.0, 0.5, "blocks")
+    assert out.status == "sat"
+    states = {n: out.model.node_states[1].get(n, frozenset()) for n in small.nodes}
+    assert verify_abstraction(small, out.model.domain, out.model.objects[1], states).ok

@@ -150,8 +150,12 @@ differ(I,N,M) :- node(I,N), node(I,M), N < M, gatom(I,P,O1,O2),
 :- node(I,N), node(I,M), N < M, not differ(I,N,M).
 
 % ---------------------------------------------------------------- transitions
-notapp(I,N,L,T) :- node(I,N), tup(I,L,T), pre(L,P,X,Y), targ(T,X,O1), targ(T,Y,O2),
-                   not val(I,N,P,O1,O2).
+% A grounding is not applicable when a precondition fails for the objects it binds to
+% the precondition's parameters; the failures are collected per parameter pair and
+% binding first (pfail/7), so this grounds over nodes x groundings x parameter pairs,
+% not nodes x groundings x schema atoms.
+pfail(I,N,L,X,Y,O1,O2) :- node(I,N), pre(L,P,X,Y), gatom(I,P,O1,O2), not val(I,N,P,O1,O2).
+notapp(I,N,L,T) :- pfail(I,N,L,X,Y,O1,O2), tup(I,L,T), targ(T,X,O1), targ(T,Y,O2).
 app(I,N,L,T) :- node(I,N), tup(I,L,T), not notapp(I,N,L,T).
 
 
