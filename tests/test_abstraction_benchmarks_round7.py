@@ -260,3 +260,13 @@ def test_applicability_grounds_over_parameter_pairs_and_means_the_same():
     assert out.status == "sat"
     states = {n: out.model.node_states[1].get(n, frozenset()) for n in small.nodes}
     assert verify_abstraction(small, out.model.domain, out.model.objects[1], states).ok
+
+
+def test_a_refuted_tier_above_the_object_cap_is_not_retried_first(monkeypatch):
+    solver = ASPAbstractionSolver(call_time_s=4.0)
+    monkeypatch.setattr(solver, "_object_cap", lambda leading: 1)
+    cheap, retried = SearchConfig(1, 1, 1), SearchConfig(2, 3, 2)
+    configs = [(cheap, 1.0), (SearchConfig(2, 2, 2), 2.0), (retried, 1000.0)]
+    model, _ = _search(monkeypatch, solver, configs, retry=retried)
+    assert model is not None
+    assert _Program.calls[0] == (1, 1.0)  # the cheap tier first, as without a retry

@@ -728,13 +728,14 @@ class ASPAbstractionSolver:
             bound = min(len(v) for v in first_hints.edges.values())
         label_edges = [sum(1 for g in learning for e in g.edges if e.label == lab)
                        for lab in labels]
+        object_cap = self._object_cap(learning[0])
         configs = self._configs(learning[0], bounds, skipped,
                                 edges=sum(len(g.edges) for g in learning), bound=bound,
                                 hinted=first_hints is not None, labels=labels,
                                 label_edges=label_edges,
                                 others=[(g, 0 if bounds.num_objects or self._graph_hints(g.name)
                                          else self.extra_objects) for g in learning[1:]],
-                                object_cap=self._object_cap(learning[0]),
+                                object_cap=object_cap,
                                 object_floor=self._object_floor.get(learning[0].name, 0),
                                 refuted_shape=self._refuted_shape.get(learning[0].name))
         tried.extend(f"{mode}: {reason}" for reason in skipped)
@@ -762,8 +763,11 @@ class ASPAbstractionSolver:
         cost_of = dict(configs)
         retry = self._retry.pop(learning[0].name, None)
         first_try = None
+        # (not a tier above the object cap: its count of objects is the suspect one, as
+        # for hanoi1op_3x2's one object per state, which a 3-node ball does not refute)
         if retry is not None and (retry not in cost_of or retry in refuted
-                                  or self._implied(retry, refuted)):
+                                  or self._implied(retry, refuted)
+                                  or object_cap is not None and retry.objects > object_cap):
             retry = None
         hard_passes = 0  # passes in which some call ran out of time
         while True:
