@@ -176,8 +176,9 @@ def test_the_refuted_models_tier_is_retried_first_with_a_long_slice(monkeypatch)
     configs = [(cheap, 1.0), (SearchConfig(2, 2, 2), 2.0), (retried, 1000.0)]
     model, stats = _search(monkeypatch, solver, configs, retry=retried)
     assert model is not None and stats["config"]["predicates"] == 3
-    # first call: the retried tier (cost far above the first budget), one call_time slice
-    assert _Program.calls[0] == (3, 4.0)
+    # first call: the retried tier (cost far above the first budget), one slice of twice
+    # call_time_s
+    assert _Program.calls[0] == (3, 8.0)
     assert solver._retry == {}  # only once
     # without a retry the cheap tiers come first
     model, _ = _search(monkeypatch, solver, configs)

@@ -829,7 +829,9 @@ class ASPAbstractionSolver:
                                         f"{bounds.max_static_predicates}.")
                     limit = min(slice_s, call_time - spent.get(config, 0.0))
                     if config == first_try:
-                        limit = self.call_time_s  # the retried tier's one long slice
+                        # the retried tier's one long slice (blocks3ops' right tier on
+                        # the 49-node ball: a first model after 2.4 to 9 s)
+                        limit = 2 * self.call_time_s
                         first_try = None
                     limit = limit if remaining is None else min(limit, remaining)
                     optimize, total = self.optimize_time_s, None
