@@ -57,8 +57,8 @@ class SegmentationConfig(BaseModel):
     noise-free smooth signals are not cut at every small bend. ``jump`` is the breakpoint
     grid (samples) of the Python searches used for ``l1`` and ``normal``. ``channels``
     names the action entries (columns of ``Demonstration.actions``) the change points are
-    detected on; None uses all. A platform whose phases are set by a few entries names
-    them (the forklift: the drive ``dx`` and the lift ``dz``), so that steering corrections
+    detected on; None uses all. A platform whose phases are set by a few entries can name
+    them (e.g. a forklift's drive ``dx`` and lift ``dz``), so that steering corrections
     inside a phase (a side shift re-centring half-way through a retract) cannot cut it.
     """
 
