@@ -8,17 +8,14 @@ does not hold up an easy one for a whole call time.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
+from fake_tiers import FakeTiers, model_found, timed_out  # tests/ is on sys.path
 
-from bop_core.abstraction import solver as solver_module
 from bop_core.abstraction.asp_program import GraphFacts, bound_facts, encoding_path, graph_facts
-from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram
+from bop_core.abstraction.clingo_call import GroundedProgram
 from bop_core.abstraction.solver import ASPAbstractionSolver, SearchConfig
-from bop_core.abstraction.types import AbstractionBounds
 from bop_core.graph.io import read_graph
 
 GRAPHS = Path(__file__).resolve().parents[1].parent / "shared" / "graphs"
@@ -50,49 +47,18 @@ def test_unary_actions_ground_less_with_unary_predicates_and_reach_the_same_verd
     assert sizes[1] < 0.7 * sizes[0]
 
 
-class _FakeProgram:
-    """Stands for a grounded tier: tier A (one predicate) never finishes, tier B (four
-    predicates) has a model. Records every solve call as (predicates, limit)."""
-
-    calls: list[tuple[int, float]] = []
-
-    def __init__(self, programs, files, threads):
-        text = "\n".join(programs)
-        self.predicates = int(re.search(r"pslot\(1\.\.(\d+)\)", text).group(1))
-        self.ground_s = 0.0
-
-    def solve(self, labels, call_time_s, optimize_time_s, domain_name, total_s=None):
-        _FakeProgram.calls.append((self.predicates, call_time_s))
-        if self.predicates == 1:
-            return CallOutcome(status="unknown", seconds=call_time_s)
-        model = SimpleNamespace(cost=[1], unobserved=0, objects={}, node_states={},
-                                edge_groundings={})
-        return CallOutcome(status="sat", model=model, seconds=0.1, first_model_s=0.1,
-                           best_model_s=0.1)
-
-
 def test_a_hard_tier_ranked_first_gets_one_short_slice_before_an_easy_tier_runs(monkeypatch):
-    from bop_core.graph.model import TransitionGraph
-
     hard, easy = SearchConfig(3, 1, 3), SearchConfig(2, 4, 2)
     solver = ASPAbstractionSolver(call_time_s=4.0)
     # the easy tier enters in the fourth pass (cost 4**3 times the hard one's), where a
-    # pass allows call_time_s * 2 = 8 s per tier
-    monkeypatch.setattr(solver, "_configs", lambda *a, **k: [(hard, 1.0), (easy, 64.0)])
-    monkeypatch.setattr(solver_module, "GroundedProgram", _FakeProgram)
-    _FakeProgram.calls = []
-    solver._balls, solver._refuted, solver._hints = {}, {}, {}
-    graph = TransitionGraph(name="g", labels=["a"])
-    graph.add_node(0)
-    graph.add_node(1)
-    graph.add_edge(0, "a", 1)
-    model, stats = solver._search([graph], ["a"], AbstractionBounds(), True, None,
-                                  lambda _m: None, [])
+    # pass allows call_time_s * 2 = 8 s per tier; the one-predicate tier is the hard one
+    tiers = FakeTiers(lambda p, limit: timed_out(limit) if p == 1 else model_found())
+    model, stats = tiers.search(monkeypatch, solver, [(hard, 1.0), (easy, 64.0)])
     assert model is not None and stats["config"]["predicates"] == 4
-    first_easy = next(i for i, (p, _) in enumerate(_FakeProgram.calls) if p == 4)
+    first_easy = next(i for i, (p, _) in enumerate(tiers.calls) if p == 4)
     # in the easy tier's pass the hard one had one short slice, then the easy one ran
-    assert _FakeProgram.calls[first_easy] == (4, 1.0)
-    assert _FakeProgram.calls[first_easy - 1] == (1, 1.0)
+    assert tiers.calls[first_easy] == (4, 1.0)
+    assert tiers.calls[first_easy - 1] == (1, 1.0)
     # earlier passes resumed the hard tier in doubling slices up to the pass's call time
-    limits = [limit for _, limit in _FakeProgram.calls[:first_easy]]
+    limits = [limit for _, limit in tiers.calls[:first_easy]]
     assert limits == [1.0, 1.0, 1.0, 1.0, 2.0, 1.0, 1.0]

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import clingo
 import pytest
-from test_abstraction_benchmarks_round4 import LABELS, _blocks3_domain  # tests/ is on sys.path
+from fake_tiers import FakeTiers, model_found, timed_out  # tests/ is on sys.path
+from test_abstraction_benchmarks_round4 import LABELS, _blocks3_domain
 
 from bop_core.abstraction import solver as solver_module
 from bop_core.abstraction.asp_program import (
@@ -127,62 +128,28 @@ def test_tiers_within_the_refuted_shape_come_after_those_with_more_parameters():
     assert solver_module._within_shape(SearchConfig(2, 5, 2), (3, (2, 2, 2)))
 
 
-class _Program:
-    """A grounded tier that records its solve calls (tier, limit): tiers with one
-    predicate are unsatisfiable at once, others run out of time but the one with
-    ``_Program.sat_predicates`` predicates has a model."""
-
-    calls: list[tuple[int, float]] = []
-    sat_predicates = 3
-
-    def __init__(self, programs, files, threads):
-        import re
-
-        self.predicates = int(re.search(r"pslot\(1\.\.(\d+)\)", "\n".join(programs)).group(1))
-        self.ground_s = 0.0
-
-    def solve(self, labels, call_time_s, optimize_time_s, domain_name, total_s=None):
-        from types import SimpleNamespace
-
-        _Program.calls.append((self.predicates, call_time_s))
-        if self.predicates == 1:
-            return CallOutcome(status="unsat", seconds=0.01)
-        if self.predicates != _Program.sat_predicates:
-            return CallOutcome(status="unknown", seconds=call_time_s)
-        model = SimpleNamespace(cost=[1], unobserved=0, objects={}, node_states={},
-                                edge_groundings={})
-        return CallOutcome(status="sat", model=model, seconds=0.1, first_model_s=0.1,
-                           best_model_s=0.1)
-
-
-def _search(monkeypatch, solver, configs, retry=None):
-    monkeypatch.setattr(solver, "_configs", lambda *a, **k: configs)
-    monkeypatch.setattr(solver_module, "GroundedProgram", _Program)
-    _Program.calls = []
-    solver._balls, solver._refuted, solver._hints = {}, {}, {}
-    graph = TransitionGraph(name="g", labels=["a"])
-    graph.add_node(0)
-    graph.add_node(1)
-    graph.add_edge(0, "a", 1)
-    if retry is not None:
-        solver._retry = {"g": retry}
-    return solver._search([graph], ["a"], AbstractionBounds(), True, None,
-                          lambda _m: None, [])
+def _answer(predicates: int, call_time_s: float) -> CallOutcome:
+    """Tiers with one predicate are unsatisfiable at once, the one with three has a model,
+    the others run out of time."""
+    if predicates == 1:
+        return CallOutcome(status="unsat", seconds=0.01)
+    return model_found() if predicates == 3 else timed_out(call_time_s)
 
 
 def test_the_refuted_models_tier_is_retried_first_with_a_long_slice(monkeypatch):
     solver = ASPAbstractionSolver(call_time_s=4.0)
     cheap, retried = SearchConfig(1, 1, 1), SearchConfig(2, 3, 2)
     configs = [(cheap, 1.0), (SearchConfig(2, 2, 2), 2.0), (retried, 1000.0)]
-    model, stats = _search(monkeypatch, solver, configs, retry=retried)
+    tiers = FakeTiers(_answer)
+    model, stats = tiers.search(monkeypatch, solver, configs, retry=retried)
     assert model is not None and stats["config"]["predicates"] == 3
     # first call: the retried tier (cost far above the first budget), one slice of twice
     # call_time_s
-    assert _Program.calls[0] == (3, 8.0)
+    assert tiers.calls[0] == (3, 8.0)
     assert solver._retry == {}  # only once
     # without a retry the cheap tiers come first
-    model, _ = _search(monkeypatch, solver, configs)
-    assert _Program.calls[0] == (1, 1.0)
+    model, _ = tiers.search(monkeypatch, solver, configs)
+    assert tiers.calls[0] == (1, 1.0)
 
 
 def test_call_time_grows_only_with_passes_that_ran_out_of_time(monkeypatch):
@@ -190,15 +157,12 @@ def test_call_time_grows_only_with_passes_that_ran_out_of_time(monkeypatch):
     # tier with a model: the hard tier's first pass allows call_time_s / 4 as in the
     # first pass, not call_time_s * 2 ** 3
     solver = ASPAbstractionSolver(call_time_s=4.0)
-    _Program.sat_predicates = 3
     configs = [(SearchConfig(1, 1, k), 4.0 ** k) for k in range(5)]
     configs += [(SearchConfig(2, 2, 1), 4.0 ** 5), (SearchConfig(2, 3, 1), 4.0 ** 6)]
-    try:
-        model, _ = _search(monkeypatch, solver, configs)
-    finally:
-        _Program.sat_predicates = 3
+    tiers = FakeTiers(_answer)
+    model, _ = tiers.search(monkeypatch, solver, configs)
     assert model is not None
-    hard = [limit for p, limit in _Program.calls if p == 2]
+    hard = [limit for p, limit in tiers.calls if p == 2]
     assert hard and hard[0] == 1.0 and max(hard) <= 2.0
 
 
@@ -268,6 +232,7 @@ def test_a_refuted_tier_above_the_object_cap_is_not_retried_first(monkeypatch):
     monkeypatch.setattr(solver, "_object_cap", lambda leading: 1)
     cheap, retried = SearchConfig(1, 1, 1), SearchConfig(2, 3, 2)
     configs = [(cheap, 1.0), (SearchConfig(2, 2, 2), 2.0), (retried, 1000.0)]
-    model, _ = _search(monkeypatch, solver, configs, retry=retried)
+    tiers = FakeTiers(_answer)
+    model, _ = tiers.search(monkeypatch, solver, configs, retry=retried)
     assert model is not None
-    assert _Program.calls[0] == (1, 1.0)  # the cheap tier first, as without a retry
+    assert tiers.calls[0] == (1, 1.0)  # the cheap tier first, as without a retry
