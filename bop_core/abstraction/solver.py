@@ -56,6 +56,7 @@ from bop_core.abstraction.asp_program import (
     encoding_path,
     fixed_model_facts,
     graph_facts,
+    pddl_identifier,
 )
 from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram, run_clingo
 from bop_core.abstraction.hints import EntityHints, hint_facts
@@ -122,8 +123,6 @@ def _max_out_degree(graph: TransitionGraph) -> dict[str, int]:
 
 def _label_parameters(domain: Domain, labels: Sequence[str]) -> tuple[int, ...]:
     """The parameter count of each label's action in ``domain``, in ``labels`` order."""
-    from bop_core.abstraction.asp_program import pddl_identifier
-
     counts = {a.name: len(a.parameters) for a in domain.actions}
     return tuple(counts.get(pddl_identifier(lab), 0) for lab in labels)
 
@@ -240,7 +239,6 @@ def unobserved_transitions(domain: Domain, graph: TransitionGraph,
                            objects: Sequence[str], states: dict[int, frozenset[Atom]]) -> int:
     """Groundings applicable in a node of ``graph`` that realise none of its observed edges
     (the transitions a partial model adds; the ASP search minimises them first)."""
-    from bop_core.abstraction.asp_program import pddl_identifier
     from bop_core.planning.state_space import ground_operators
 
     operators = ground_operators(domain, objects)
