@@ -191,6 +191,12 @@ class SnapshotStateEvaluator:
         return any(state == known for _, _, known in self._nodes)
 
 
+#: Stop-line predictions of the current phase whose median a finishing line drive goes to
+#: (``ExecutorConfig.handover_finish_advance``): the stop is one constant per line drive,
+#: and single draws spread several centimetres around it.
+STOP_MEMORY = 16
+
+
 class _AnchoredMotion:
     """One operator run's memory of its anchored steps: the target it last sent (world
     planar ``(x, y, yaw)``), the line a held-line phase keeps (``PhaseAnchor.
@@ -202,6 +208,8 @@ class _AnchoredMotion:
         self.hold: tuple[int | None, tuple[float, float]] | None = None  # (phase, line)
         self.heading: tuple[int | None, float] | None = None  # (phase, sign of motion)
         self.held: tuple[int | None, int] = (None, 0)  # (phase, steps held so far)
+        self.still: tuple[int | None, int] = (None, 0)  # (phase, consecutive steps at rest)
+        self.stops: tuple[int | None, deque[float]] = (None, deque(maxlen=STOP_MEMORY))
 
     def wait(self, phase: int | None) -> None:
         """Count one step in which ``phase``'s firing is held back (its motion goes on)."""
@@ -211,9 +219,29 @@ class _AnchoredMotion:
         """Steps ``phase``'s firing has been held back so far."""
         return self.held[1] if self.held[0] == phase else 0
 
-    def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None
-               ) -> np.ndarray:
-        """The control reference for the policy output ``reduced`` in phase ``phase``."""
+    def resting(self, phase: int | None) -> int:
+        """Consecutive steps, up to now, in which ``phase``'s motion has not been under
+        way (:meth:`sent`)."""
+        return self.still[1] if self.still[0] == phase else 0
+
+    def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None,
+               finish_advance: float | None = None) -> np.ndarray:
+        """The control reference for the policy output ``reduced`` in phase ``phase``.
+
+        ``finish_advance`` (m per control period, ``ExecutorConfig.handover_finish_
+        advance``): once the phase's firing is held back, a line drive with a stop line
+        advances at least this much towards the median of its last :data:`STOP_MEMORY`
+        stop-line predictions, where it hands over."""
+        if view.anchor_stop_line and not view.anchor_x_absolute:
+            if self.stops[0] != phase:
+                self.stops = (phase, deque(maxlen=STOP_MEMORY))
+            self.stops[1].append(float(reduced[-1]))
+            if finish_advance is not None and self.waited(phase) > 0 and \
+                    self.heading is not None and self.heading[0] == phase:
+                reduced = np.array(reduced, dtype=float, copy=True)
+                sign = self.heading[1]
+                reduced[-1] = float(np.median(self.stops[1]))
+                reduced[0] = sign * max(sign * reduced[0], finish_advance)
         if view.anchor_hold_pose and (self.hold is None or self.hold[0] != phase):
             # the line the previous phase left the target on (else where the controlled
             # frame stands now)
@@ -234,8 +262,10 @@ class _AnchoredMotion:
         if (self.heading is None or self.heading[0] != phase) and \
                 abs(advance) >= STILL_ADVANCE:
             self.heading = (phase, math.copysign(1.0, advance))
-        return self.heading is not None and self.heading[0] == phase and \
+        moving = self.heading is not None and self.heading[0] == phase and \
             advance * self.heading[1] >= STILL_ADVANCE
+        self.still = (phase, 0 if moving else self.resting(phase) + 1)
+        return moving
 
 
 @dataclass
@@ -283,9 +313,19 @@ class ExecutorConfig(BaseModel):
     #: period set it down 10 cm short); standing still or moving back hands over, even
     #: when the predictor no longer fires then. A firing waits at most
     #: ``handover_wait_steps`` steps (a policy that never comes to rest, e.g. one trained
-    #: on a single demonstration, still hands over)
+    #: on a single demonstration, still hands over). At rest means for
+    #: ``handover_rest_steps`` consecutive steps: a decelerating policy's advance dips
+    #: below ``STILL_ADVANCE`` for single steps well before its stop (a forklift's place
+    #: phase handed over 10-20 cm short of its stop line on one such step)
     handover_at_rest: bool = False
     handover_wait_steps: int = Field(20, ge=0)
+    handover_rest_steps: int = Field(1, ge=1)
+    #: while a firing is held back, an anchored line drive with a stop line goes on at
+    #: least this fast (m per control period) to the median of its recent stop-line
+    #: predictions instead of creeping to a halt short of it (a forklift's place phase
+    #: came to rest 13-22 cm short of its predicted stop and set the pallet down there);
+    #: None: the policy's own advance
+    handover_finish_advance: float | None = Field(None, gt=0)
 
 
 class OperatorOutcome(BaseModel):
@@ -800,13 +840,16 @@ class Executor:
                     full = expand_action(view, reduced)
                 else:
                     frames = scene.frames(view)
-                    full = motion.decode(view, reduced, frames, phase)
+                    full = motion.decode(view, reduced, frames, phase,
+                                         self.config.handover_finish_advance)
                 sent, clamped = self._clamp(full, view.reference_level)
-                moving = view.action_anchor is not None and view.reference_level is None \
-                    and motion.sent(view, sent, frames, phase)
+                tracked = view.action_anchor is not None and view.reference_level is None
+                moving = tracked and motion.sent(view, sent, frames, phase)
                 if hasattr(policy, "handover_blocked"):
-                    policy.handover_blocked = self.config.handover_at_rest and moving and \
-                        motion.waited(phase) < self.config.handover_wait_steps
+                    resting = not moving and (not tracked or motion.resting(phase) >=
+                                              self.config.handover_rest_steps)
+                    policy.handover_blocked = self.config.handover_at_rest and \
+                        not resting and motion.waited(phase) < self.config.handover_wait_steps
             except BopError as exc:
                 raise _OperatorFailure("skill", str(exc), result("aborted", str(exc))) from exc
             try:

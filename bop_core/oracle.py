@@ -62,10 +62,12 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
 #: (so layouts saved before they existed keep their fingerprint).
 OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
                    "anchor_relative_pose": False, "anchor_stop_line": False,
-                   "anchor_hold_pose": False, "anchor_x_range": None, "phase_anchors": []}
+                   "anchor_hold_pose": False, "anchor_x_range": None, "anchor_line": None,
+                   "phase_anchors": []}
 #: :class:`PhaseAnchor` fields added later, left out of each phase's entry in the
 #: fingerprint while they hold their default.
-PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False, "anchor_x_range": None}
+PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False, "anchor_x_range": None,
+                         "anchor_line": None}
 
 
 class PhaseAnchor(BaseModel):
@@ -75,8 +77,9 @@ class PhaseAnchor(BaseModel):
     reference level of its actions (:mod:`bop_core.reference_levels`; a goal level keeps
     the absolute anchored ``x``), whether its lateral and heading entries are changes
     (``anchor_relative_pose``), whether the executor holds them where the previous
-    phase left the target (``anchor_hold_pose``) and the anchored ``x`` range the
-    demonstrations kept the controlled frame in (``anchor_x_range``)."""
+    phase left the target (``anchor_hold_pose``), the anchored ``x`` range the
+    demonstrations kept the controlled frame in (``anchor_x_range``) and the line its
+    lateral and heading targets steer to (``anchor_line``)."""
 
     model_config = ConfigDict(frozen=True)
     action_anchor: str | None = None
@@ -87,6 +90,7 @@ class PhaseAnchor(BaseModel):
     anchor_relative_pose: bool = False
     anchor_hold_pose: bool = False
     anchor_x_range: tuple[float, float] | None = None
+    anchor_line: tuple[float, float] | None = None
 
 
 def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
@@ -189,6 +193,11 @@ class ObservationLayout(BaseModel):
     #: in every demonstration; the executor never advances it out of the range (a fork
     #: insertion never goes deeper into the pallet than any operator's did).
     anchor_x_range: tuple[float, float] | None = None
+    #: ``(y_A, heading_A)`` (m, rad): the line the demonstrations' lateral and heading
+    #: targets held, each demonstration its own (the operator's estimate error), averaged
+    #: over them; the executor steers to it and ignores the policy's lateral and heading
+    #: entries (:mod:`bop_core.skills.anchored`, "Demonstrated line").
+    anchor_line: tuple[float, float] | None = None
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.
@@ -256,6 +265,11 @@ class ObservationLayout(BaseModel):
         if self.anchor_hold_pose and (self.action_anchor is None or self.anchor_x_absolute):
             raise ValueError("anchor_hold_pose needs an action anchor and incremental x "
                              "(a goal is not held)")
+        if self.anchor_line is not None and (
+                self.action_anchor is None or self.anchor_x_absolute or
+                self.anchor_hold_pose or self.anchor_relative_pose):
+            raise ValueError("anchor_line needs an action anchor, incremental x and "
+                             "absolute lateral and heading targets that are not held")
         if self.anchor_stop_line and self.action_anchor is None:
             raise ValueError("anchor_stop_line needs an action anchor")
         if self.action_names and len(self.action_names) != self.action_size:

@@ -493,8 +493,9 @@ def anchor_phases(layout: ObservationLayout, demos: Sequence[Demonstration],
         from bop_core.skills.anchored import choose_phase_anchors
 
         stacks = _entity_stacks(layout, demos, bindings, config)
+        goals = [j for j, level in enumerate(levels) if level in anchored.goal_levels]
         phases = choose_phase_anchors(layout, stacks, [seg.phases() for seg in segmentations],
-                                      anchored, [np.asarray(d.actions) for d in demos])
+                                      anchored, [np.asarray(d.actions) for d in demos], goals)
     anchored_layout = layout.action_anchor is not None
     phases = [p.model_copy(update={"reference_level": level,
                                    "anchor_x_absolute": anchored_layout and (

@@ -191,15 +191,16 @@ def test_goal_level_layout_anchors_the_absolute_goal():
         ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_x_absolute": True})
 
 
-def _unload(lateral: float, retract_offset: float):
-    """An unload: a line drive carrying the pallet onto the place line (from ``lateral`` m
-    off it), then the forks backing straight out ``retract_offset`` m off the place line."""
+def _unload(lateral: float, retract_offset: float, line: float = 0.0):
+    """An unload: a line drive carrying the pallet onto the line ``line`` m left of the
+    place's (from ``lateral`` m off it), then the forks backing straight out
+    ``retract_offset`` m off the place line."""
     place = planar(6.0, 0.0, 0.0)
     ees, pallet, actions = [], [], []
     y = lateral
-    for k in range(40):  # phase 0: aim at a carrot on the place line, carrying the pallet
+    for k in range(40):  # phase 0: aim at a carrot on the line, carrying the pallet
         ee = planar(3.0 + 0.05 * k, y, 0.0)
-        carrot = planar(3.05 + 0.05 * k, 0.0, 0.0)
+        carrot = planar(3.05 + 0.05 * k, line, 0.0)
         ees.append(ee)
         pallet.append(ee @ planar(1.0, 0.0, 0.0))
         actions.append([*planar_poses(np.linalg.inv(ee) @ carrot)[0], 0.0])
@@ -345,6 +346,46 @@ def test_a_retract_that_keeps_its_line_in_every_demonstration_holds_it():
         ObservationLayout.model_validate({**layout(None).model_dump(), "anchor_hold_pose": True})
 
 
+def test_a_place_phase_on_one_line_per_demonstration_steers_to_their_mean_line():
+    """``AnchoredActions.mean_line``: each operator put the pallet on its own line (5, -8
+    and 0 cm off the place's), constant through its place phase; the phase steers to the
+    mean line (-1 cm) whatever the policy's lateral and heading entries; the retract still
+    holds the line the place phase left; a phase whose line changes within its
+    demonstrations (or a goal phase) gets none."""
+    from bop_core.skills.anchored import choose_phase_anchors
+
+    demos = [_unload(0.2, 0.03, 0.05), _unload(-0.15, -0.04, -0.08), _unload(0.1, 0.01, 0.0)]
+    _, lay, ranges = _unload_set()
+    config = AnchoredActions(enabled=True, hold_pose=True, mean_line=True)
+    phases = choose_phase_anchors(lay, [d for d, _ in demos], ranges, config,
+                                  [a for _, a in demos])
+    assert phases[0].anchor_line == pytest.approx((-0.01, 0.0), abs=1e-9)
+    assert phases[1].anchor_hold_pose and phases[1].anchor_line is None
+    without = choose_phase_anchors(lay, [d for d, _ in demos], ranges,
+                                   AnchoredActions(enabled=True, hold_pose=True),
+                                   [a for _, a in demos])
+    assert without[0].anchor_line is None
+    goal = choose_phase_anchors(lay, [d for d, _ in demos], ranges, config,
+                                [a for _, a in demos], goal_phases=(0,))
+    assert goal[0].anchor_line is None
+    place_view = lay.model_copy(update={"phase_anchors": tuple(phases)}).for_phase(0)
+    place, pallet = planar(6.0, 0.0, 0.0), planar(4.0, 0.07, 0.1)
+    ee = pallet @ planar(-1.0, 0.0, 0.0)
+    wild = np.array([0.05, 0.3, math.cos(0.5), math.sin(0.5), 0.0])
+    sent = decode_policy_action(place_view, wild, ee, place, held=pallet)
+    # the carried pallet's target: 5 cm further along the place's x axis, on the mean line
+    ee_target = ee @ planar(*sent[:3])
+    got = planar_poses(np.linalg.inv(place) @ ee_target @ np.linalg.inv(ee) @ pallet)[0]
+    assert got == pytest.approx((-2.0 + 0.05, -0.01, 0.0), abs=1e-9)
+    # a line where a drive changes its line within each demonstration: none
+    bending = [_unload(0.2, 0.03, 0.0), _unload(-0.15, -0.04, 0.0)]
+    for _, acts in bending:
+        acts[:40, 1] += np.linspace(-0.1, 0.1, 40)  # the carrot sweeps across the line
+    swept = choose_phase_anchors(lay, [d for d, _ in bending], ranges[:2], config,
+                                 [a for _, a in bending])
+    assert swept[0].anchor_line is None
+
+
 def test_layouts_saved_before_the_held_line_keep_their_fingerprint():
     from bop_core.oracle import PhaseAnchor
 
@@ -408,3 +449,65 @@ def test_the_envelope_keeps_the_controlled_frame_within_the_demonstrated_depth()
     back = deep.copy()
     back[0], back[-1] = -0.05, -3.0  # backing out is not limited by the depth
     assert decode_policy_action(bounded, back, tip, anchor)[0] == pytest.approx(-0.05)
+
+
+def test_a_decelerating_drive_is_at_rest_only_after_consecutive_still_steps():
+    """The executor's rest count (``ExecutorConfig.handover_rest_steps``): one period whose
+    advance dips below ``STILL_ADVANCE`` in the middle of a drive restarts nothing, the
+    count grows only while the motion stays still and falls back to 0 when it resumes."""
+    from types import SimpleNamespace
+
+    from bop_core.executor import _AnchoredMotion
+
+    lay = layout()
+    anchor = planar(5.0, -2.0, 0.4)
+    motion = _AnchoredMotion()
+    x, rests = -1.0, []
+    for advance in (0.010, 0.008, 0.001, 0.006, 0.0, 0.0005, 0.0, 0.004):
+        tip = anchor @ planar(x, 0.02, 0.0)
+        vec = np.array([advance, 0.02, 1.0, 0.0, 0.0])
+        sent = decode_policy_action(lay, vec, tip, anchor)
+        moving = motion.sent(lay, sent, SimpleNamespace(ee=tip, anchor=anchor, held=None), 0)
+        assert moving == (advance >= 2e-3)
+        rests.append(motion.resting(0))
+        x += advance
+    assert rests == [0, 0, 1, 0, 1, 2, 3, 0]
+    assert motion.resting(1) == 0  # another phase has not rested yet
+
+
+def test_a_held_firing_finishes_the_line_drive_to_its_median_stop_line():
+    """``ExecutorConfig.handover_finish_advance``: once a firing is held back, a policy that
+    creeps to a halt short of its stop line is driven on at the finishing advance, up to
+    the median of its recent stop-line predictions and not past it; before the firing (or
+    without the setting) its own advance is sent."""
+    from types import SimpleNamespace
+
+    from bop_core.executor import _AnchoredMotion
+    from bop_core.skills.anchored import anchored_advance, sent_target
+
+    lay = layout().model_copy(update={"anchor_stop_line": True})
+    anchor = planar(5.0, -2.0, 0.4)
+
+    def step(motion, x, advance, stop, finish=0.008):
+        tip = anchor @ planar(x, 0.0, 0.0)
+        frames = SimpleNamespace(ee=tip, anchor=anchor, held=None, height_anchor=None)
+        vec = np.array([advance, 0.0, 1.0, 0.0, 0.0, stop])
+        sent = motion.decode(lay, vec, frames, 0, finish)
+        motion.sent(lay, sent, frames, 0)
+        return anchored_advance(lay, sent_target(lay, sent, tip), tip, anchor)
+
+    motion = _AnchoredMotion()
+    for stop in (-0.30, -0.02, 0.05, -0.01, 0.00):  # median of the draws: -0.01
+        assert step(motion, -0.6, 0.010, stop) == pytest.approx(0.010)
+    assert step(motion, -0.4, 0.001, 0.0) == pytest.approx(0.001)  # not held: its own
+    motion.wait(0)
+    assert step(motion, -0.4, 0.001, 0.3) == pytest.approx(0.008)  # held: finishes
+    assert step(motion, -0.4, 0.020, 0.3) == pytest.approx(0.020)  # faster: its own
+    # the median of the draws so far (-0.30, -0.02, 0.05, -0.01, 0, 0, 0.3, 0.3, -0.01) is 0
+    assert step(motion, -0.003, 0.001, -0.01) == pytest.approx(0.003)
+    # ... and with one more -0.01, -0.005: a stop already passed holds the drive
+    assert step(motion, 0.0, 0.001, -0.01) == pytest.approx(0.0, abs=1e-9)
+    unset = _AnchoredMotion()
+    step(unset, -0.6, 0.010, 0.0, None)
+    unset.wait(0)
+    assert step(unset, -0.4, 0.001, 0.0, None) == pytest.approx(0.001)

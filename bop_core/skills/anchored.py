@@ -78,6 +78,19 @@ target the previous phase last sent, in the new phase's anchor frame
 (:func:`held_line`), and the policy's lateral and heading entries are ignored
 (:func:`decode_policy_action` with ``hold``); its advance and stop line still drive.
 
+Demonstrated line (``AnchoredActions.mean_line``, ``PhaseAnchor.anchor_line``). A line
+drive whose lateral and heading targets settle on one line in every demonstration, a
+different one in each, follows a line that nothing in the observation explains: a
+forklift operator puts the pallet on the drop-off's line as its own estimate of the
+pallet on the forks has it (5 demonstrations' pallets ended 10 cm to one side to 4 cm to
+the other), and each demonstration keeps to its line once on it. A network conditioned
+on the observation reproduces whichever demonstration's line is nearest. Such a phase
+(not a goal, not held, not relative; the held-line criterion over the second half of
+each demonstration's phase) steers to the mean line instead, the average of each
+demonstration's median lateral target and heading there (:func:`demonstrated_line`);
+the policy's lateral and heading entries are ignored (:func:`decode_policy_action`); its
+advance and stop line still drive.
+
 Envelope (``AnchoredActions.x_envelope``, ``anchor_x_range``). The controlled frame's
 anchored ``x`` stays, in every demonstration, within a range (a fork tip never deeper
 than 1.133 m into a pallet whose backrest contact starts at 1.145 m); the executor never
@@ -137,7 +150,10 @@ class AnchoredActions(BaseModel):
     ``hold_pose``: with ``per_phase``, a later phase that keeps its lateral and heading
     targets constant in every demonstration holds them where the previous phase left
     the target ("Held line"). ``x_envelope``: the executor keeps the controlled frame's
-    anchored ``x`` within the range of the demonstrations ("Envelope").
+    anchored ``x`` within the range of the demonstrations ("Envelope"). ``mean_line``:
+    with ``per_phase``, a phase that holds no earlier line but settles its lateral and
+    heading targets on one line in every demonstration steers to their mean over the
+    demonstrations ("Demonstrated line").
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -153,6 +169,7 @@ class AnchoredActions(BaseModel):
     per_phase: bool = False
     stop_line: bool = False
     hold_pose: bool = False
+    mean_line: bool = False
     x_envelope: bool = False
 
 
@@ -379,6 +396,8 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     if layout.anchor_x_range is not None and not layout.anchor_x_absolute:
         low, high = layout.anchor_x_range
         advance = _short_of(advance, (high if advance > 0 else low) - now[0])
+    if layout.anchor_line is not None:
+        lateral, heading = layout.anchor_line
     if layout.anchor_hold_pose:
         if hold is None:
             raise OracleError(f"operator {layout.operator!r}: this phase holds its line; "
@@ -535,10 +554,20 @@ def _within_spread(rows: list[np.ndarray]) -> np.ndarray:
     return (weights[:, None] * spreads).sum(axis=0) / weights.sum()
 
 
+def demonstrated_line(rows: list[np.ndarray]) -> tuple[float, float]:
+    """``(y_A, heading_A)`` (m, rad): the mean over demonstrations of each one's median
+    lateral target and heading in the phase targets ``rows`` (:func:`_phase_targets`;
+    headings averaged on the circle)."""
+    lines = np.stack([np.median(_lateral_heading(r), axis=0) for r in rows])
+    heading = math.atan2(float(np.sin(lines[:, 1]).mean()), float(np.cos(lines[:, 1]).mean()))
+    return float(lines[:, 0].mean()), heading
+
+
 def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]],
                          phase_ranges: Sequence[Sequence[tuple[int, int]]],
                          config: AnchoredActions,
-                         actions: Sequence[np.ndarray] | None = None) -> list:
+                         actions: Sequence[np.ndarray] | None = None,
+                         goal_phases: Sequence[int] = ()) -> list:
     """One :class:`~bop_core.oracle.PhaseAnchor` per phase of ``layout``'s operator, from
     each phase's samples ``phase_ranges[d][j] = (start, end)`` of demonstration ``d``: the
     skill's anchor unless the phase carries it (then the rules of :func:`choose_anchor`;
@@ -547,7 +576,12 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
     the height anchor (:func:`choose_height_anchor`). With the demonstrations' control
     references ``actions``, a phase whose lateral and heading targets are at least twice as
     constant as changes from the current pose than as absolute values (a retract holds
-    whatever line it is on) gets ``anchor_relative_pose``."""
+    whatever line it is on) gets ``anchor_relative_pose``; with ``config.hold_pose`` a
+    later phase with constant targets in every demonstration holds the previous line, and
+    with ``config.mean_line`` one that holds none but settles on one line in the second
+    half of every demonstration steers to :func:`demonstrated_line` over those halves.
+    ``goal_phases`` (indices) act at a goal level: their targets are goals, neither held
+    nor averaged."""
     from bop_core.oracle import PhaseAnchor
 
     operator, entities = layout.operator, layout.entities
@@ -588,9 +622,16 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                 view.model_copy(update={"anchor_relative_pose": True}), parts, acts))
             if np.all(relative <= 0.5 * absolute):
                 phase = phase.model_copy(update={"anchor_relative_pose": True})
-            if config.hold_pose and j > 0 and not phase.anchor_x_absolute and \
-                    np.all(_within_spread(rows) <= HOLD_SPREAD_RATIO * absolute):
+            steady = j not in goal_phases and \
+                bool(np.all(_within_spread(rows) <= HOLD_SPREAD_RATIO * absolute))
+            # a line drive's settled part: the second half of each demonstration's phase
+            settled = [r[len(r) // 2:] for r in rows]
+            if config.hold_pose and j > 0 and steady:
                 phase = phase.model_copy(update={"anchor_hold_pose": True})
+            elif config.mean_line and j not in goal_phases and rows and \
+                    not phase.anchor_relative_pose and np.all(
+                        _within_spread(settled) <= HOLD_SPREAD_RATIO * _spread(settled)):
+                phase = phase.model_copy(update={"anchor_line": demonstrated_line(settled)})
         if config.x_envelope:
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
             phase = phase.model_copy(update={"anchor_x_range": x_range(view, parts)})
