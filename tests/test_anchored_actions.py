@@ -377,6 +377,22 @@ def test_a_place_phase_on_one_line_per_demonstration_steers_to_their_mean_line()
     ee_target = ee @ planar(*sent[:3])
     got = planar_poses(np.linalg.inv(place) @ ee_target @ np.linalg.inv(ee) @ pallet)[0]
     assert got == pytest.approx((-2.0 + 0.05, -0.01, 0.0), abs=1e-9)
+    # with the stop line, the place drive's stop (the pallet 5 cm short of the place in
+    # every demonstration) replaces the policy's: the advance stops there
+    lined = lay.model_copy(update={"anchor_stop_line": True})
+    stopped = choose_phase_anchors(lined, [d for d, _ in demos], ranges, config,
+                                   [a for _, a in demos])
+    stop = stopped[0].anchor_stop
+    assert stop is not None and -0.05 - 1e-9 <= stop <= 1e-9
+    view = lined.model_copy(update={"phase_anchors": tuple(stopped)}).for_phase(0)
+    near = place @ planar(stop - 0.02, -0.01, 0.0)  # the pallet 2 cm before that stop
+    ee = near @ planar(-1.0, 0.0, 0.0)
+    far_stop = np.array([0.05, 0.0, 1.0, 0.0, 0.0, 0.5])  # the policy: stop 0.5 m further
+    sent = decode_policy_action(view, far_stop, ee, place, held=near)
+    got = planar_poses(np.linalg.inv(place) @ ee @ planar(*sent[:3]) @ np.linalg.inv(ee)
+                       @ near)[0]
+    assert got == pytest.approx((stop, -0.01, 0.0), abs=1e-9)
+    assert stopped[1].anchor_stop is None  # the retract holds its line, its stop is its own
     # a line where a drive changes its line within each demonstration: none
     bending = [_unload(0.2, 0.03, 0.0), _unload(-0.15, -0.04, 0.0)]
     for _, acts in bending:

@@ -78,18 +78,22 @@ target the previous phase last sent, in the new phase's anchor frame
 (:func:`held_line`), and the policy's lateral and heading entries are ignored
 (:func:`decode_policy_action` with ``hold``); its advance and stop line still drive.
 
-Demonstrated line (``AnchoredActions.mean_line``, ``PhaseAnchor.anchor_line``). A line
-drive whose lateral and heading targets settle on one line in every demonstration, a
-different one in each, follows a line that nothing in the observation explains: a
-forklift operator puts the pallet on the drop-off's line as its own estimate of the
-pallet on the forks has it (5 demonstrations' pallets ended 10 cm to one side to 4 cm to
-the other), and each demonstration keeps to its line once on it. A network conditioned
-on the observation reproduces whichever demonstration's line is nearest. Such a phase
-(not a goal, not held, not relative; the held-line criterion over the second half of
-each demonstration's phase) steers to the mean line instead, the average of each
-demonstration's median lateral target and heading there (:func:`demonstrated_line`);
-the policy's lateral and heading entries are ignored (:func:`decode_policy_action`); its
-advance and stop line still drive.
+Demonstrated line (``AnchoredActions.mean_line``, ``PhaseAnchor.anchor_line`` and
+``anchor_stop``). A line drive whose lateral and heading targets settle on one line in
+every demonstration, a different one in each, follows a line that nothing in the
+observation explains: a forklift operator puts the pallet on the drop-off's line as its
+own estimate of the pallet on the forks has it (5 demonstrations' pallets ended 10 cm to
+one side to 4 cm to the other), and each demonstration keeps to its line once on it. A
+network conditioned on the observation reproduces whichever demonstration's line is
+nearest. Such a phase (not a goal, not held, not relative; the held-line criterion over
+the second half of each demonstration's phase) steers to the mean line instead, the
+average of each demonstration's median lateral target and heading there
+(:func:`demonstrated_line`); the policy's lateral and heading entries are ignored
+(:func:`decode_policy_action`). Its stop line likewise: a line drive that stops at one
+place in each demonstration (the same criterion on the stop-line labels) stops at the
+mean of those places, not where the network's stop line says (set-downs 13 cm short and
+10 cm long at 5 demonstrations, whose own lay within 2 cm of the drop-off); its advance
+still drives.
 
 Envelope (``AnchoredActions.x_envelope``, ``anchor_x_range``). The controlled frame's
 anchored ``x`` stays, in every demonstration, within a range (a fork tip never deeper
@@ -389,7 +393,8 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
     along = 0.0 if layout.anchor_x_absolute else now[0]
     advance = vec[0]
     if layout.anchor_stop_line and not layout.anchor_x_absolute:
-        advance = _short_of(advance, vec[-1] - now[0])  # the stop line ahead / behind
+        stop = vec[-1] if layout.anchor_stop is None else layout.anchor_stop
+        advance = _short_of(advance, stop - now[0])  # the stop line ahead / behind
     lateral = vec[1]
     if layout.anchor_relative_pose:
         lateral, heading = lateral + now[1], heading + now[2]
@@ -632,6 +637,13 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                     not phase.anchor_relative_pose and np.all(
                         _within_spread(settled) <= HOLD_SPREAD_RATIO * _spread(settled)):
                 phase = phase.model_copy(update={"anchor_line": demonstrated_line(settled)})
+                if view.anchor_stop_line:
+                    stops = [r[:, -1] for r in settled]
+                    within = float(np.average([s.std() for s in stops],
+                                              weights=[len(s) for s in stops]))
+                    if within <= HOLD_SPREAD_RATIO * float(np.concatenate(stops).std()):
+                        stop = float(np.mean([np.median(s) for s in stops]))
+                        phase = phase.model_copy(update={"anchor_stop": stop})
         if config.x_envelope:
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
             phase = phase.model_copy(update={"anchor_x_range": x_range(view, parts)})
