@@ -953,7 +953,15 @@ class ASPAbstractionSolver:
             if len(sub.nodes) == len(graph.nodes):
                 break
         per_ball = max(1, max_candidates // len(balls))
-        for n in range(1, (max_objects or self.max_objects) + 1):
+        most = max_objects or self.max_objects
+        # the largest object count whose whole-graph program fits max_ground_size
+        fit = max((n for n in range(1, most + 1)
+                   if grounding_estimate(len(graph.edges),
+                                         SearchConfig(n, len(domain.predicates), max_k),
+                                         pred_arity) <= self.max_ground_size), default=0)
+        n, ranged = 0, False
+        while n < most:
+            n += 1
             if any(n ** max_k < d for d in degree.values()) or \
                     fluent_atoms * n ** pred_arity < bits:
                 continue
@@ -967,12 +975,22 @@ class ASPAbstractionSolver:
                 if index > 0 and grounding_estimate(len(sub.edges), config, pred_arity) > \
                         self.max_ground_size:
                     break
+                last = index == len(balls) - 1
+                if last and n < fit and not ranged:
+                    # the smaller balls did not refute this count: one solve on the whole
+                    # graph refutes it with every larger count that fits (a wrong model
+                    # fails them all; hanoi1op_3x3 and a 9-object model: 5.6 s for the
+                    # counts 1..14 one by one, 2.2 s in one solve); tried once, as a
+                    # valuation it finds or a timeout would recur for the next count
+                    ranged = True
+                    if self._no_valuation_between(domain, labels, graph, n, fit, deadline):
+                        n = fit
+                        break
                 programs = bound_facts(labels, len(domain.predicates), 2, max_k)
                 programs += graph_facts(GraphFacts(sub, 1, complete, (n, n),
                                                    boundary_degrees(graph, sub, complete)),
                                         label_ids)
                 programs += fixed_model_facts(domain, labels)
-                last = index == len(balls) - 1
                 found, status = self._cegar_root(programs, labels, graph, domain, n,
                                                  max_candidates if last else per_ball,
                                                  deadline)
@@ -981,6 +999,35 @@ class ASPAbstractionSolver:
                 if status == "unsat":
                     break  # a ball's constraints are implied by the graph's: next n
         return None
+
+    def _no_valuation_between(self, domain: Domain, labels: Sequence[str],
+                              graph: TransitionGraph, fewest: int, most: int,
+                              deadline: float | None) -> bool:
+        """Whether a fixed-model solve on the whole of ``graph`` proves that no object
+        count from ``fewest`` to ``most`` regenerates it (the objects are a prefix
+        ``1..n`` with ``fewest <= n <= most``: one unsatisfiable program covers every
+        count). At most ``call_time_s`` of solving (and not past ``deadline``); False
+        when it finds a valuation or runs out of time."""
+        limit = self.call_time_s
+        if deadline is not None:
+            limit = min(limit, deadline - time.perf_counter())
+        if limit <= 0:
+            return False
+        label_ids = {lab: k for k, lab in enumerate(labels, start=1)}
+        max_k = max((len(a.parameters) for a in domain.actions), default=0)
+        programs = bound_facts(labels, len(domain.predicates), 2, max_k)
+        programs += graph_facts(GraphFacts(graph, 1, None, (fewest, most)), label_ids)
+        programs += fixed_model_facts(domain, labels)
+        ctl = clingo.Control(["--opt-mode=ignore"])
+        ctl.load(encoding_path("strips.lp"))
+        ctl.load(encoding_path("fixed_model.lp"))
+        ctl.add("base", [], "\n".join(programs))
+        ctl.ground([("base", [])])
+        with ctl.solve(async_=True) as handle:
+            if not handle.wait(limit):
+                handle.cancel()
+                return False
+            return bool(handle.get().unsatisfiable)
 
     def _cegar_root(self, programs, labels, graph, domain, n, max_candidates, deadline):
         """Root valuations of a fixed-model solve, confirmed by the verifier on ``graph``.
