@@ -75,68 +75,6 @@ def spanning_forest(graph: TransitionGraph) -> tuple[list[int], list[tuple[int, 
     return roots, tree
 
 
-def graded_blocks(graph: TransitionGraph) -> dict[int, int]:
-    """The coarsest counting bisimulation of ``graph``: node id -> block id.
-
-    Like :func:`~bop_core.graph.bisimulation.bisimulation_blocks`, but a node's signature
-    counts its edges per ``(label, block of target)`` (a multiset, not a set), so nodes
-    with different out-degrees per label are never in one block."""
-    nodes = sorted(graph.nodes)
-    successors: dict[int, list[tuple[str, int]]] = {n: [] for n in nodes}
-    for edge in graph.edges:
-        successors[edge.source].append((edge.label, edge.target))
-    block = {n: 0 for n in nodes}
-    count = 1
-    while True:
-        numbering: dict[tuple, int] = {}
-        refined: dict[int, int] = {}
-        for node in nodes:
-            counts: dict[tuple[str, int], int] = {}
-            for label, target in successors[node]:
-                key = (label, block[target])
-                counts[key] = counts.get(key, 0) + 1
-            signature = (block[node], tuple(sorted(counts.items())))
-            refined[node] = numbering.setdefault(signature, len(numbering))
-        if len(numbering) == count:
-            return refined
-        block, count = refined, len(numbering)
-
-
-def distinct_pairs(graph: TransitionGraph, complete: set[int],
-                   full_degrees: dict[tuple[int, str], int]) -> list[tuple[int, int]]:
-    """The node pairs ``(n, m)``, ``n < m``, that need the distinct-valuation constraint of
-    ``strips.lp``; the others get distinct valuations from the other constraints.
-
-    In a model, a node's applicable groundings of a label are as many as its edges with
-    that label when it is complete (or, on a ball's boundary, as its ``full_degrees``),
-    so two such nodes with different out-degrees cannot share a valuation. When every
-    node is complete, more holds: nodes with one valuation have the same applicable
-    groundings, each realising exactly one edge, into nodes with one valuation again;
-    equal valuations are then a counting bisimulation, and only pairs inside a block of
-    :func:`graded_blocks` can share one.
-    """
-    nodes = sorted(graph.nodes)
-    if complete >= set(nodes):
-        blocks = graded_blocks(graph)
-        return [(n, m) for a, n in enumerate(nodes) for m in nodes[a + 1:]
-                if blocks[n] == blocks[m]]
-    labels = sorted(graph.labels)
-    degree: dict[int, tuple[int, ...] | None] = {}
-    own = {(n, lab): 0 for n in complete for lab in labels}
-    for e in graph.edges:
-        if e.source in complete:
-            own[(e.source, e.label)] += 1
-    for n in nodes:
-        if n in complete:
-            degree[n] = tuple(own[(n, lab)] for lab in labels)
-        elif any(key[0] == n for key in full_degrees):
-            degree[n] = tuple(full_degrees.get((n, lab), 0) for lab in labels)
-        else:
-            degree[n] = None  # no bound on its applicable groundings
-    return [(n, m) for a, n in enumerate(nodes) for m in nodes[a + 1:]
-            if degree[n] is None or degree[m] is None or degree[n] == degree[m]]
-
-
 def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
     """Facts for one graph instance."""
     i = spec.instance
@@ -150,11 +88,6 @@ def graph_facts(spec: GraphFacts, label_ids: dict[str, int]) -> list[str]:
         facts.append(f"edge({i},{e.source},{e.target},{label_ids[e.label]}).")
     facts += [f"fulldeg({i},{n},{label_ids[lab]},{d})."
               for (n, lab), d in sorted(spec.full_degrees.items()) if n not in complete]
-    # the node pairs that need the distinct-valuation constraint (dpair/3 in strips.lp)
-    facts.append(f"dpairs({i}).")
-    facts += [f"dpair({i},{n},{m})." for n, m in
-              distinct_pairs(spec.graph, complete,
-                             {k: d for k, d in spec.full_degrees.items() if k[0] not in complete})]
     roots, tree = spanning_forest(spec.graph)
     facts += [f"troot({i},{r})." for r in roots]
     facts += [f"tree({i},{a},{b},{label_ids[lab]})." for a, lab, b in tree]

@@ -976,16 +976,6 @@ class ASPAbstractionSolver:
                         self.max_ground_size:
                     break
                 last = index == len(balls) - 1
-                if last and n < fit and not ranged:
-                    # the smaller balls did not refute this count: one solve on the whole
-                    # graph refutes it with every larger count that fits (a wrong model
-                    # fails them all; hanoi1op_3x3 and a 9-object model: 5.6 s for the
-                    # counts 1..14 one by one, 2.2 s in one solve); tried once, as a
-                    # valuation it finds or a timeout would recur for the next count
-                    ranged = True
-                    if self._no_valuation_between(domain, labels, graph, n, fit, deadline):
-                        n = fit
-                        break
                 programs = bound_facts(labels, len(domain.predicates), 2, max_k)
                 programs += graph_facts(GraphFacts(sub, 1, complete, (n, n),
                                                    boundary_degrees(graph, sub, complete)),
@@ -996,6 +986,16 @@ class ASPAbstractionSolver:
                                                  deadline)
                 if found is not None:
                     return found
+                if status == "unsat" and last and n < fit and not ranged:
+                    # the smaller balls did not refute this count, the whole graph did:
+                    # one more solve on it refutes every larger count that fits (a wrong
+                    # model fails them all; hanoi1op_3x3 and a 9-object model: 5.6 s for
+                    # the counts 1..14 one by one, 2.2 s in one solve); tried once, as a
+                    # valuation it finds or a timeout would recur for the next count
+                    ranged = True
+                    if self._no_valuation_between(domain, labels, graph, n + 1, fit,
+                                                  deadline):
+                        n = fit
                 if status == "unsat":
                     break  # a ball's constraints are implied by the graph's: next n
         return None

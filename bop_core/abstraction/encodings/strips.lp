@@ -143,15 +143,11 @@ sval(I,P,O1,O2) :- val(I,N,P,O1,O2), static(P), root(I,N).
 :- static(P), node(I,N), sval(I,P,O1,O2), not val(I,N,P,O1,O2).
 root(I,N) :- node(I,N), not node(I,M) : node(I,M), M < N.
 
-% Distinct valuations: only the node pairs dpair/3 (solver: those that the counts of
-% applicable groundings do not already tell apart, asp_program.distinct_pairs) need the
-% constraint; without dpairs(I), and when edges may be dropped (soft), every pair does.
-#defined dpair/3. #defined dpairs/1.
-dpair(I,N,M) :- node(I,N), node(I,M), N < M, not dpairs(I).
-dpair(I,N,M) :- node(I,N), node(I,M), N < M, soft.
-differ(I,N,M) :- dpair(I,N,M), gatom(I,P,O1,O2), val(I,N,P,O1,O2), not val(I,M,P,O1,O2).
-differ(I,N,M) :- dpair(I,N,M), gatom(I,P,O1,O2), not val(I,N,P,O1,O2), val(I,M,P,O1,O2).
-:- dpair(I,N,M), not differ(I,N,M).
+differ(I,N,M) :- node(I,N), node(I,M), N < M, gatom(I,P,O1,O2),
+                 val(I,N,P,O1,O2), not val(I,M,P,O1,O2).
+differ(I,N,M) :- node(I,N), node(I,M), N < M, gatom(I,P,O1,O2),
+                 not val(I,N,P,O1,O2), val(I,M,P,O1,O2).
+:- node(I,N), node(I,M), N < M, not differ(I,N,M).
 
 % ---------------------------------------------------------------- transitions
 % A grounding is not applicable when a precondition fails for the objects it binds to
