@@ -77,3 +77,26 @@ def test_demo_refuses_a_used_run_directory_and_an_unknown_scenario(run, capsys):
     assert "not empty" in capsys.readouterr().err
     assert main(["demo", "no-such-scenario", "--out", str(out.parent / "x")]) != 0
     assert "forklift" in capsys.readouterr().err
+
+
+def test_every_unload_is_cut_just_before_its_set_down(run):
+    """The forklift's change points on the drive and lift entries
+    (``SEGMENTATION_CHANNELS``) cut each unload, recorded or projected, a few samples
+    before the operator began to lower the pallet, never inside the retract."""
+    from bop_forklift_adapt.training_config import TRIMMED_PHASES
+
+    from bop_core.data.demonstration import load_demonstration
+
+    out, _ = run
+    record = json.loads((out / "skills" / "unload_pallet" / "segmentation.json").read_text())
+    cuts = {s["demonstration_id"]: s["breakpoints"] for s in record["segmentations"]}
+    demos = sorted((out / "demonstrations").glob("unload_pallet*")) + \
+        sorted((out / "projections").glob("unload_pallet*"))
+    assert len(demos) >= 3
+    for directory in demos:
+        demo = load_demonstration(directory)
+        phases = demo.metadata["phases"]
+        kept = next(start for name, start in phases if name not in TRIMMED_PHASES)
+        lower = dict(phases)["lower"] - kept
+        (cut,) = cuts[demo.id]
+        assert lower - 6 <= cut <= lower, (demo.id, phases, cut)

@@ -31,10 +31,12 @@ from pydantic import BaseModel, ConfigDict
 from bop_core.errors import BopError, ControlError
 from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 from bop_core.planning.model import Atom
+from bop_forklift_adapt.control.base import BaseControlGains
 from bop_forklift_adapt.evaluation import EvaluationSummary, ResetDistribution, TrialResult
 from bop_forklift_adapt.pipeline import LearnedForklift, node_truths
 from bop_forklift_adapt.sim.actuators import vehicle_pose_for_tip
 from bop_forklift_adapt.sim.planar import compose
+from bop_forklift_adapt.sim.simulator import SimulatorConfig
 from bop_forklift_adapt.sim.success import judge
 
 #: The vocabulary's navigation skill (the learned domain's operator of that name).
@@ -103,13 +105,27 @@ class CycleTrial(BaseModel):
     failed_module: str | None = None
 
 
+#: Consecutive control periods a phase's motion must have been at rest before a firing
+#: hands over (``ExecutorConfig.handover_rest_steps``), and how long a firing waits at most.
+HANDOVER_REST_STEPS = 3
+HANDOVER_WAIT_STEPS = 80
+#: The advance (m per control period) a held firing's line drive keeps to its stop line
+#: (``ExecutorConfig.handover_finish_advance``): the base controller's slowest speed
+#: ``v_min`` (eq. 10) over one control period, the pace of an operator's final approach.
+HANDOVER_FINISH_ADVANCE = BaseControlGains().v_min * SimulatorConfig().control_period
+
+
 def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
     """The forklift's executor settings: ``step_limit`` control periods per operator, two
     replans, and phases that hand over only at rest (``handover_at_rest``: the unload's
-    place phase ends once the pallet has stopped moving, not while it still travels)."""
+    place phase ends once the pallet has stopped moving, not while it still travels, and
+    a held firing drives on to the predicted stop line: on the 10-demonstration run,
+    50 trials, 82 % -> 90 % strong with both)."""
     return ExecutorConfig(**{"operator_step_limit": step_limit, "max_replans": 2,
                              "log_observations": False, "handover_at_rest": True,
-                             **overrides})
+                             "handover_rest_steps": HANDOVER_REST_STEPS,
+                             "handover_wait_steps": HANDOVER_WAIT_STEPS,
+                             "handover_finish_advance": HANDOVER_FINISH_ADVANCE, **overrides})
 
 
 def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Executor:

@@ -39,10 +39,16 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   lateral and heading offsets only: an along-track offset would teach to drive back to
   where the demonstration was at that time);
 - **one phase** per default-level part: navigate, load (after its goal phase, the
-  approach), two for unload (place |
-  lower + retract): on the load the change points still split inside the line drive in
-  a third of the demonstrations, so more load phases would train termination on
-  inconsistent events;
+  approach), two for unload (place | lower + retract): on the load the change points
+  still split inside the line drive in a third of the demonstrations, so more load
+  phases would train termination on inconsistent events (5 demonstrations, load in 2
+  phases: 4 of the first 16 cycles never finished the load);
+- **change points on the drive and the lift** (:data:`SEGMENTATION_CHANNELS`, ``dx`` and
+  ``dz``): on all five reference entries the unload's cut fell half-way through the
+  retract in half of the demonstrations (the side shift re-centres there, a step in
+  ``dy`` and ``dtheta``), and the place phase learned to lower the pallet itself and
+  often never terminated (the dominant failure at 5 demonstrations); on ``dx`` and ``dz``
+  every unload is cut 2-4 samples before the set-down;
 - **per-phase anchors** (``AnchoredActions.per_phase``): the unload's place phase steers
   the carried pallet onto the drop-off; its lower + retract phase no longer steers the
   pallet it has set down (still in the drop-off's frame). Steering the set-down pallet,
@@ -51,6 +57,11 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   strong / 50 % soft before, 10 % / 80 % with it; forcing the retract's lateral and
   heading targets relative (``anchor_relative_pose``) gave 20 % / 80 %, but the data rule
   does not pick it there (spreads 4.1 cm / 1.0 deg relative against 5.1 cm / 0.65 deg);
+- **demonstrated line** (``AnchoredActions.mean_line``): the unload's place phase
+  steers the pallet to the mean of the lines the demonstrations settled on (each
+  operator puts it where its own estimate of the pallet on the forks says, 10 cm to one
+  side to 4 cm to the other of the drop-off's line in the 5-demonstration run); the
+  network reproduced the nearest demonstration's line (set-downs up to 12 cm aside);
 - **held line** (``AnchoredActions.hold_pose``): the unload's retract keeps the lateral
   and heading target the place phase left (within 5 mm / 0.03 deg of constant in each
   demonstration, 4.7 cm / 0.6 deg over them). Predicted, the lateral error moved the side
@@ -94,6 +105,9 @@ from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
 #: (the change points do not place the lift consistently); unload is place | lower +
 #: retract.
 FORKLIFT_PHASES = {"navigate": 1, "load_pallet": 1, "unload_pallet": 2}
+#: Control-reference entries the change points are detected on: the drive ``dx`` and the
+#: lift ``dz`` (module docstring; the steering entries step inside a retract).
+SEGMENTATION_CHANNELS = (0, 3)
 #: Firing thresholds of single phases (``TrainingConfig.termination_thresholds``); none:
 #: every phase fires at 0.5. The unload's place phase sets the pallet down where it ends:
 #: at 0.5 its predictor fired while the forklift still advanced 3 cm per period (5 of 20
@@ -152,14 +166,16 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
         ee_channel="ee_pose", pose_prefix="pose.", relative_transform="all",
         rotation_encoding="6d", rotation_axes=PLANAR_ROTATION_AXES,
         axes_by_label=dict(PLANAR_AXES_BY_LABEL), trim_leading_phases=TRIMMED_PHASES,
-        segmentation=SegmentationConfig(min_size=5, smoothing=5),
+        segmentation=SegmentationConfig(min_size=5, smoothing=5,
+                                        channels=SEGMENTATION_CHANNELS),
         n_phases=dict(FORKLIFT_PHASES), phase_overlap=4, threads=1,
         termination_thresholds={name: dict(phases)
                                 for name, phases in PHASE_THRESHOLDS.items()},
         anchored_actions=AnchoredActions(enabled=True, pose_dims=REFERENCE_POSE_DIMS,
                                          height_dim=REFERENCE_HEIGHT_DIM,
                                          goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
-                                         stop_line=True, hold_pose=True, x_envelope=True))
+                                         stop_line=True, hold_pose=True, x_envelope=True,
+                                         mean_line=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},
