@@ -19,7 +19,9 @@ and the learned load and unload alone (navigate executed by the navigation modul
 the demonstrated goal, ``evaluate_cycle(..., navigation="module")``);
 with ``--long-horizon K`` also the two-pallet, two-zone task (operators, plan seconds,
 successes of K). Run directories stay under ``--out`` (reset-pose plots:
-``<out>/n<k>/reset_poses.png``).
+``<out>/n<k>/reset_poses.png``). ``--reuse`` evaluates the skills a finished earlier run
+left in ``<out>/n<k>`` instead of learning again (an executor change needs no
+retraining; the learn column then says ``reused``).
 """
 
 from __future__ import annotations
@@ -41,11 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-module", action="store_true",
                         help="skip the load/unload run with the navigation module")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_forklift_learned"))
+    parser.add_argument("--reuse", action="store_true",
+                        help="evaluate the learned runs already under --out (no learning)")
     args = parser.parse_args(argv)
 
     from bop_forklift_adapt.evaluation import evaluate_skill, plot_reset_poses
     from bop_forklift_adapt.experiments import classical_cycle, evaluate_cycle, run_long_horizon
-    from bop_forklift_adapt.pipeline import ForkliftRunConfig, learn
+    from bop_forklift_adapt.pipeline import ForkliftRunConfig, learn, load_learned
 
     from bop_core.errors import BopError
 
@@ -55,18 +59,23 @@ def main(argv: list[str] | None = None) -> int:
     rows, failed = [], []
     for n in args.n:
         run_dir = args.out / f"n{n}"
-        shutil.rmtree(run_dir, ignore_errors=True)
         config = (ForkliftRunConfig.quick(args.seed, demos_per_skill=n) if args.quick
                   else ForkliftRunConfig(seed=args.seed, demos_per_skill=n))
         t0 = time.perf_counter()
         try:
-            learned = learn(config, run_dir,
-                            lambda m, n=n: print(f"  [n={n}] {m}", file=sys.stderr))
+            if args.reuse:
+                learned = load_learned(run_dir)
+                if learned.library is None:
+                    raise BopError(f"{run_dir} holds no trained skills; run without --reuse")
+            else:
+                shutil.rmtree(run_dir, ignore_errors=True)
+                learned = learn(config, run_dir,
+                                lambda m, n=n: print(f"  [n={n}] {m}", file=sys.stderr))
         except BopError as exc:  # one n that learns no domain does not stop the others
             print(f"  [n={n}] learning failed: {exc}", file=sys.stderr, flush=True)
             failed.append((n, str(exc)))
             continue
-        learn_s = time.perf_counter() - t0
+        learn_s = None if args.reuse else time.perf_counter() - t0
         scene = learned.scene
         t0 = time.perf_counter()
         summary, _ = evaluate_cycle(learned, args.trials, args.seed,
@@ -100,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         horizon = "-" if long is None else (f"{len(long.plan)} operators, plan "
                                             f"{long.plan_s:.2f} s, {sum(long.successes)}/"
                                             f"{len(long.successes)}")
+        learned_in = "reused" if learn_s is None else f"{learn_s:.0f}"
         print(f"{n:>11} {summary.strong_rate:>7.0%} {summary.soft_rate:>6.0%} {ratio:>9.2f} "
-              f"{learn_s:>8.0f} {eval_s:>7.0f}  {horizon} | "
+              f"{learned_in:>8} {eval_s:>7.0f}  {horizon} | "
               + ("-" if moduled is None else f"{moduled.strong_rate:.0%} "
                  f"{moduled.soft_rate:.0%}"))
     print(f"{'classical':>11} {baseline.strong_rate:>7.0%} {baseline.soft_rate:>6.0%} "

@@ -76,8 +76,11 @@ from bop_core.planning.problems import problem_from_atoms
 from bop_core.skills.anchored import (
     STILL_ADVANCE,
     anchored_advance,
+    anchored_pose,
     decode_policy_action,
     held_line,
+    pose_entries,
+    rest_target,
     sent_target,
 )
 
@@ -210,6 +213,10 @@ class _AnchoredMotion:
         self.held: tuple[int | None, int] = (None, 0)  # (phase, steps held so far)
         self.still: tuple[int | None, int] = (None, 0)  # (phase, consecutive steps at rest)
         self.stops: tuple[int | None, deque[float]] = (None, deque(maxlen=STOP_MEMORY))
+        # (phase, (anchored x where a line drive came to rest at its stop, its target))
+        self.rest_line: tuple[int | None, tuple[float, np.ndarray]] | None = None
+        # (phase, consecutive steps standing still; -1 while its motion has not begun)
+        self.standing: tuple[int | None, int] = (None, -1)
 
     def wait(self, phase: int | None) -> None:
         """Count one step in which ``phase``'s firing is held back (its motion goes on)."""
@@ -225,13 +232,20 @@ class _AnchoredMotion:
         return self.still[1] if self.still[0] == phase else 0
 
     def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None,
-               finish_advance: float | None = None) -> np.ndarray:
+               finish_advance: float | None = None, hold_at_rest: float | None = None
+               ) -> np.ndarray:
         """The control reference for the policy output ``reduced`` in phase ``phase``.
 
         ``finish_advance`` (m per control period, ``ExecutorConfig.handover_finish_
         advance``): once the phase's firing is held back, a line drive with a stop line
         advances at least this much towards the median of its last :data:`STOP_MEMORY`
-        stop-line predictions, where it hands over."""
+        stop-line predictions, where it hands over. ``hold_at_rest`` (m,
+        ``ExecutorConfig.hold_line_at_rest``): once such a line drive's motion has begun
+        (an advance of at least ``STILL_ADVANCE`` either way) and stands still (less than
+        that) this near where its demonstrations stop, the target stays where the frame stands, as far to the side
+        as the one it last sent (a side shift keeps its place) and with the frame's own
+        heading (no turning at standstill); only the advance along the anchor's x (clipped
+        as decoded) and the other dims act (:meth:`_rest_target`)."""
         if view.anchor_stop_line and not view.anchor_x_absolute:
             if self.stops[0] != phase:
                 self.stops = (phase, deque(maxlen=STOP_MEMORY))
@@ -242,15 +256,64 @@ class _AnchoredMotion:
                 sign = self.heading[1]
                 reduced[-1] = float(np.median(self.stops[1]))
                 reduced[0] = sign * max(sign * reduced[0], finish_advance)
-        if view.anchor_hold_pose and (self.hold is None or self.hold[0] != phase):
-            # the line the previous phase left the target on (else where the controlled
-            # frame stands now)
-            start = self.last_target if self.last_target is not None else \
-                sent_target(view, np.zeros(view.action_size), frames.ee)
-            self.hold = (phase, held_line(view, start, frames.ee, frames.anchor, frames.held))
-        return decode_policy_action(view, reduced, frames.ee, frames.anchor,
-                                    frames.height_anchor, frames.held,
-                                    hold=self.hold[1] if view.anchor_hold_pose else None)
+        hold = None
+        if view.anchor_hold_pose:
+            if self.hold is None or self.hold[0] != phase:
+                # the line the previous phase left the target on (else where the
+                # controlled frame stands now)
+                start = self.last_target if self.last_target is not None else \
+                    sent_target(view, np.zeros(view.action_size), frames.ee)
+                self.hold = (phase, held_line(view, start, frames.ee, frames.anchor,
+                                              frames.held))
+            hold = self.hold[1]
+        full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
+                                    frames.height_anchor, frames.held, hold=hold)
+        if hold_at_rest is not None and hold is None and view.anchor_stop_line and \
+                not view.anchor_x_absolute:
+            rest = self._rest_target(view, frames, phase, hold_at_rest)
+            if rest is not None:
+                # the policy's advance along the anchor's x (clipped as decoded) only
+                target = rest.copy()
+                target[0] += anchored_advance(view, sent_target(view, full, frames.ee),
+                                              frames.ee, frames.anchor, frames.held)
+                full[list(view.anchor_pose_dims)] = pose_entries(
+                    view, target, frames.ee, frames.anchor, frames.held)
+        return full
+
+    def _rest_target(self, view: ObservationLayout, frames, phase: int | None,
+                     reach: float) -> np.ndarray | None:
+        """The anchor-frame target ``(x, y, heading)`` of the controlled frame (before the
+        advance) for a line drive that came to rest where its demonstrations stop
+        (``decode``), or None. Taken at the first step standing still within ``reach`` (m)
+        of the phase's demonstrated stop (``anchor_stop``), else of the far end of its x
+        envelope in the direction it moved, else of the median of its recent stop-line
+        predictions: :func:`~bop_core.skills.anchored.rest_target` of the target last
+        sent. Kept, shifted by how far the frame has moved along the anchor's x since,
+        until that is more than ``reach`` (a jittering advance does not release it; a
+        carried anchor rides along, so a back-out with the pallet keeps it) or the phase
+        ends. A pause to align before driving in keeps the policy's line, and so does a
+        stop the policy wrongly predicts metres short when the demonstrations tell where
+        they stopped (a line held there would freeze the observation, and the drive)."""
+        here = float(anchored_pose(view, frames.ee, frames.anchor, frames.held)[0])
+        if self.rest_line is not None and self.rest_line[0] == phase:
+            x_rest, target = self.rest_line[1]
+            if abs(here - x_rest) <= reach:
+                return target + np.array([here - x_rest, 0.0, 0.0])
+        self.rest_line = None
+        if self.standing[0] != phase or self.standing[1] <= 0 or self.last_target is None:
+            return None
+        if view.anchor_stop is not None:
+            stop = view.anchor_stop
+        elif view.anchor_x_range is not None and self.heading is not None and \
+                self.heading[0] == phase:
+            stop = view.anchor_x_range[1] if self.heading[1] > 0 else view.anchor_x_range[0]
+        else:
+            stop = float(np.median(self.stops[1]))
+        if abs(stop - here) > reach:
+            return None
+        target = rest_target(view, self.last_target, frames.ee, frames.anchor, frames.held)
+        self.rest_line = (phase, (here, target))
+        return target.copy()
 
     def sent(self, view: ObservationLayout, sent: np.ndarray, frames, phase: int | None
              ) -> bool:
@@ -265,6 +328,11 @@ class _AnchoredMotion:
         moving = self.heading is not None and self.heading[0] == phase and \
             advance * self.heading[1] >= STILL_ADVANCE
         self.still = (phase, 0 if moving else self.resting(phase) + 1)
+        begun = self.standing[0] == phase and self.standing[1] >= 0
+        if abs(advance) >= STILL_ADVANCE:
+            self.standing = (phase, 0)
+        elif begun:
+            self.standing = (phase, self.standing[1] + 1)
         return moving
 
 
@@ -326,6 +394,17 @@ class ExecutorConfig(BaseModel):
     #: came to rest 13-22 cm short of its predicted stop and set the pallet down there);
     #: None: the policy's own advance
     handover_finish_advance: float | None = Field(None, gt=0)
+    #: an anchored line drive (a phase with a stop line) whose motion began and now stands
+    #: still (an advance below ``STILL_ADVANCE`` either way) within this distance (m) of
+    #: where the demonstrations stop (the phase's demonstrated stop, else the far end of
+    #: its x envelope, else the median of its recent stop-line predictions) keeps its
+    #: target where it stands, as far to the side as the target it last sent and with its
+    #: own heading, until it has moved on by more than that distance: only the advance
+    #: and the other dims (a lift) act. A forklift policy that asked for 1-2 degrees of
+    #: heading and a few centimetres of side shift at standstill after an insertion swung
+    #: the articulated front body, and the tines hit the pallet's centre block while
+    #: lifting. None: off
+    hold_line_at_rest: float | None = Field(None, gt=0)
 
 
 class OperatorOutcome(BaseModel):
@@ -841,7 +920,8 @@ class Executor:
                 else:
                     frames = scene.frames(view)
                     full = motion.decode(view, reduced, frames, phase,
-                                         self.config.handover_finish_advance)
+                                         self.config.handover_finish_advance,
+                                         self.config.hold_line_at_rest)
                 sent, clamped = self._clamp(full, view.reference_level)
                 tracked = view.action_anchor is not None and view.reference_level is None
                 moving = tracked and motion.sent(view, sent, frames, phase)

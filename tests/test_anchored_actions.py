@@ -527,3 +527,79 @@ def test_a_held_firing_finishes_the_line_drive_to_its_median_stop_line():
     step(unset, -0.6, 0.010, 0.0, None)
     unset.wait(0)
     assert step(unset, -0.4, 0.001, 0.0, None) == pytest.approx(0.001)
+
+
+def test_a_line_drive_at_rest_holds_its_line_while_the_other_dims_act():
+    """``ExecutorConfig.hold_line_at_rest``: once a stop-line drive has begun and stands
+    still at its stop line, a policy that asks for another lateral target and heading (an
+    articulated vehicle swinging its front body at standstill) sends neither: the target
+    keeps the lateral target last sent (the side shift stays) and the heading the tip has
+    (no steering at standstill), and the plain dim (``dz``, a lift) still acts, also through a jittering advance. Once the drive has moved on by more than the
+    reach (5 cm), before it began, while it pauses far from its stop line (aligning before
+    driving in), where the policy predicts a stop the demonstrated one contradicts, and
+    without the setting, the policy's own line is sent."""
+    from types import SimpleNamespace
+
+    from bop_core.executor import _AnchoredMotion
+
+    lay = layout().model_copy(update={"anchor_stop_line": True})
+    anchor = planar(5.0, -2.0, 0.4)
+    swing = math.radians(2.0)
+
+    def step(motion, x, y, advance, hold=True, lateral=0.02, heading=0.0, lift=0.0,
+             stop=0.0, layout_=None):
+        tip = anchor @ planar(x, y, 0.0)
+        frames = SimpleNamespace(ee=tip, anchor=anchor, held=None, height_anchor=None)
+        vec = np.array([advance, lateral, math.cos(heading), math.sin(heading), lift, stop])
+        sent = motion.decode(lay if layout_ is None else layout_, vec, frames, 0, None,
+                             0.05 if hold else None)
+        motion.sent(lay if layout_ is None else layout_, sent, frames, 0)
+        return sent
+
+    motion = _AnchoredMotion()
+    # not yet under way (1 mm): the policy's lateral target 2 cm from where the tip is
+    sent = step(motion, -1.0, 0.0, 0.001, lateral=0.02)
+    assert sent[1] == pytest.approx(0.02, abs=1e-9)
+    for x in (-0.9, -0.6, -0.3):  # under way, correcting onto y = 0.01
+        sent = step(motion, x, 0.0, 0.1, lateral=0.01)
+        assert sent[1] == pytest.approx(0.01, abs=1e-9)
+    # a pause 30 cm before the stop line: the policy turns onto its line standing still
+    for _ in range(2):
+        sent = step(motion, -0.3, 0.0, 0.0, lateral=0.01, heading=swing)
+        assert sent[1] == pytest.approx(0.01, abs=1e-9) and sent[2] == pytest.approx(swing)
+    # the stop, the tip 1 cm short of the line the side shift takes up: at rest from the
+    # next step
+    step(motion, 0.0, 0.0, 0.0, lateral=0.01)
+    for _ in range(3):  # lifting at rest; the policy asks for 3 cm and 2 degrees more
+        sent = step(motion, 0.0, 0.0, 0.0, lateral=0.04, heading=swing, lift=0.05)
+        assert sent[:3] == pytest.approx([0.0, 0.01, 0.0], abs=1e-9)
+        assert sent[3] == pytest.approx(0.05)
+    # a jitter of 4.5 mm forward does not release the line
+    sent = step(motion, 0.0, 0.0, 0.0045, lateral=0.04, heading=swing, lift=0.05, stop=0.3)
+    assert sent[0] == pytest.approx(0.0045) and sent[2] == pytest.approx(0.0, abs=1e-9)
+    # under way again: held until the tip is more than the reach from its rest
+    sent = step(motion, 0.004, 0.0, 0.1, lateral=0.04, heading=swing, stop=0.3)
+    assert sent[0] == pytest.approx(0.1) and sent[2] == pytest.approx(0.0, abs=1e-9)
+    sent = step(motion, 0.1, 0.0, 0.1, lateral=0.04, heading=swing, stop=0.3)
+    assert sent[1] != pytest.approx(0.0, abs=1e-3) and sent[2] == pytest.approx(swing)
+
+    unset = _AnchoredMotion()
+    for x in (-0.9, -0.6, -0.3):
+        step(unset, x, 0.0, 0.1, hold=False)
+    step(unset, 0.0, 0.01, 0.0, hold=False)
+    sent = step(unset, 0.0, 0.01, 0.0, hold=False, lateral=0.04, heading=swing)
+    assert sent[2] == pytest.approx(swing) and sent[1] != pytest.approx(0.0, abs=1e-3)
+
+    # the demonstrations stopped at x = 0: a policy that predicts its stop 30 cm short
+    # and halts there keeps its own line; at the demonstrated stop the line is held
+    stopped = lay.model_copy(update={"anchor_stop": 0.0})
+    short = _AnchoredMotion()
+    for x in (-0.9, -0.6):
+        step(short, x, 0.0, 0.1, lateral=0.01, layout_=stopped)
+    for _ in range(2):
+        sent = step(short, -0.3, 0.0, 0.0, lateral=0.01, heading=swing, stop=-0.3,
+                    layout_=stopped)
+        assert sent[2] == pytest.approx(swing)
+    step(short, -0.01, 0.0, 0.0, lateral=0.01, layout_=stopped)
+    sent = step(short, -0.01, 0.0, 0.0, lateral=0.04, heading=swing, layout_=stopped)
+    assert sent[1:3] == pytest.approx([0.01, 0.0], abs=1e-9)

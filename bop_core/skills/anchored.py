@@ -338,6 +338,41 @@ def _controlled_in_anchor(layout, ee_target: np.ndarray, ee: np.ndarray, anchor:
     return _relative(anchor_planar, controlled)[0], _relative(anchor_planar, target)[0]
 
 
+def anchored_pose(layout, ee: np.ndarray, anchor: np.ndarray,
+                  held: np.ndarray | None = None) -> np.ndarray:
+    """``(x_A, y_A, heading_A)`` (m, m, rad): the controlled frame's planar pose in
+    ``layout``'s anchor frame now, from the end-effector, anchor and held-entity poses
+    ``(4, 4)``."""
+    controlled = _controlled(layout, planar_poses(ee), held, 1)
+    return _relative(planar_poses(anchor), controlled)[0]
+
+
+def pose_entries(layout, target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                 held: np.ndarray | None = None) -> np.ndarray:
+    """The control reference's pose entries ``(dx, dy, dtheta)`` (the end-effector target
+    in the current end-effector frame) that put the controlled frame at ``target``, a
+    planar ``(x, y, heading)`` in ``layout``'s anchor frame, from the current end-effector,
+    anchor and held-entity poses ``(4, 4)``."""
+    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
+    controlled = _controlled(layout, ee_planar, held, 1)
+    world = _compose(anchor_planar, np.asarray(target, dtype=float).reshape(1, 3))
+    ee_target = _compose(world, _relative(controlled, ee_planar))
+    return _relative(ee_planar, ee_target)[0]
+
+
+def rest_target(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
+                held: np.ndarray | None = None) -> np.ndarray:
+    """The anchor-frame planar pose ``(3,)`` a controlled frame standing still keeps:
+    where it stands, moved sideways (in its own frame) by the lateral offset of the
+    end-effector target ``ee_target`` (world planar ``(x, y, yaw)``) asked last, with its
+    own heading. A lateral a side shift takes up stays; nothing asks the base to turn or
+    to creep along (a target on the line ahead of a frame turned by a degree lies a few
+    millimetres in front of it)."""
+    now, target = _controlled_in_anchor(layout, ee_target, ee, anchor, held)
+    lateral = _relative(now[None], target[None])[0, 1]
+    return _compose(now[None], np.array([[0.0, lateral, 0.0]]))[0]
+
+
 def held_line(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
               held: np.ndarray | None = None) -> tuple[float, float]:
     """``(y_A, heading_A)`` (m, rad) a held-line phase of ``layout`` keeps: those of the
@@ -387,9 +422,7 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
                           f"{ANCHORED_POSE_NAMES} + the other active dims"
                           + (f" + {STOP_LINE_NAME}" if layout.anchor_stop_line else ""))
     heading = math.atan2(vec[3], vec[2])
-    ee_planar, anchor_planar = planar_poses(ee), planar_poses(anchor)
-    controlled = _controlled(layout, ee_planar, held, 1)
-    now = _relative(anchor_planar, controlled)[0]
+    now = anchored_pose(layout, ee, anchor, held)
     along = 0.0 if layout.anchor_x_absolute else now[0]
     advance = vec[0]
     if layout.anchor_stop_line and not layout.anchor_x_absolute:
@@ -408,12 +441,10 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
             raise OracleError(f"operator {layout.operator!r}: this phase holds its line; "
                               "pass hold=held_line(...) from the previous target")
         lateral, heading = hold
-    target = _compose(anchor_planar, np.array([[along + advance, lateral, heading]]))
-    ee_target = _compose(target, _relative(controlled, ee_planar))
-    ee_frame = _relative(ee_planar, ee_target)[0]
     full = np.zeros(layout.action_size)
     pose_dims = list(layout.anchor_pose_dims)
-    full[pose_dims] = ee_frame
+    full[pose_dims] = pose_entries(layout, np.array([along + advance, lateral, heading]),
+                                   ee, anchor, held)
     plain_dims = _plain_dims(layout.active_action_dims, pose_dims)
     full[plain_dims] = vec[len(ANCHORED_POSE_NAMES):len(ANCHORED_POSE_NAMES) + len(plain_dims)]
     if layout.anchor_height_dim is not None:

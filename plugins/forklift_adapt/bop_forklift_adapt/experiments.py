@@ -114,6 +114,14 @@ HANDOVER_WAIT_STEPS = 80
 #: ``v_min`` (eq. 10) over one control period, the pace of an operator's final approach.
 HANDOVER_FINISH_ADVANCE = BaseControlGains().v_min * SimulatorConfig().control_period
 
+#: How near (m) where the demonstrations stop (the load's deepest insertion, the unload's
+#: mean set-down) a line drive at standstill keeps its side shift and heading
+#: (``ExecutorConfig.hold_line_at_rest``): learned insertions came to rest 1-11 cm short
+#: of the deepest demonstration, and the tines struck the centre block when the policy
+#: then asked for a degree of heading (the articulated front body swings) or a few
+#: centimetres of side shift while lifting.
+HOLD_LINE_REACH = 0.15
+
 
 def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
     """The forklift's executor settings: ``step_limit`` control periods per operator, two
@@ -125,7 +133,8 @@ def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
                              "log_observations": False, "handover_at_rest": True,
                              "handover_rest_steps": HANDOVER_REST_STEPS,
                              "handover_wait_steps": HANDOVER_WAIT_STEPS,
-                             "handover_finish_advance": HANDOVER_FINISH_ADVANCE, **overrides})
+                             "handover_finish_advance": HANDOVER_FINISH_ADVANCE,
+                             "hold_line_at_rest": HOLD_LINE_REACH, **overrides})
 
 
 def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Executor:
