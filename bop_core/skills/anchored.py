@@ -572,22 +572,33 @@ def _lateral_heading(targets: np.ndarray) -> np.ndarray:
     return np.stack([targets[:, 1], np.arctan2(targets[:, 3], targets[:, 2])], axis=1)
 
 
-def _spread(rows: list[np.ndarray]) -> np.ndarray:
-    """Standard deviations of the lateral target (m) and heading (rad) over the phase
-    targets ``rows`` (:func:`_phase_targets`)."""
-    if not rows:
-        return np.zeros(2)
-    return _lateral_heading(np.concatenate(rows)).std(axis=0)
+def _stop_column(targets: np.ndarray) -> np.ndarray:
+    return targets[:, -1:]
 
 
-def _within_spread(rows: list[np.ndarray]) -> np.ndarray:
-    """Mean over demonstrations (weighted by samples) of the lateral (m) and heading (rad)
-    standard deviations within each one's phase targets ``rows``."""
-    if not rows:
-        return np.full(2, np.inf)
+def _spread(rows: list[np.ndarray], of=_lateral_heading) -> np.ndarray:
+    """Standard deviations of the columns ``of(targets)`` (by default the lateral target,
+    m, and heading, rad) over the phase targets ``rows`` (:func:`_phase_targets`)."""
+    if not rows:  # as many columns as ``of`` gives
+        return np.zeros(of(np.zeros((1, 6))).shape[1])
+    return of(np.concatenate(rows)).std(axis=0)
+
+
+def _within_spread(rows: list[np.ndarray], of=_lateral_heading) -> np.ndarray:
+    """Mean over demonstrations (weighted by samples) of the standard deviations of the
+    columns ``of(targets)`` (:func:`_spread`) within each one's phase targets ``rows``."""
+    if not rows:  # as many columns as ``of`` gives
+        return np.full(of(np.zeros((1, 6))).shape[1], np.inf)
     weights = np.array([len(r) for r in rows], dtype=float)
-    spreads = np.stack([_lateral_heading(r).std(axis=0) for r in rows])
+    spreads = np.stack([of(r).std(axis=0) for r in rows])
     return (weights[:, None] * spreads).sum(axis=0) / weights.sum()
+
+
+def _steady(rows: list[np.ndarray], of=_lateral_heading) -> bool:
+    """Whether each demonstration keeps to one value of the columns ``of(targets)``
+    while the demonstrations differ: the within-demonstration spread at most
+    :data:`HOLD_SPREAD_RATIO` of the overall spread in every column."""
+    return bool(np.all(_within_spread(rows, of) <= HOLD_SPREAD_RATIO * _spread(rows, of)))
 
 
 def demonstrated_line(rows: list[np.ndarray]) -> tuple[float, float]:
@@ -658,23 +669,17 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                 view.model_copy(update={"anchor_relative_pose": True}), parts, acts))
             if np.all(relative <= 0.5 * absolute):
                 phase = phase.model_copy(update={"anchor_relative_pose": True})
-            steady = j not in goal_phases and \
-                bool(np.all(_within_spread(rows) <= HOLD_SPREAD_RATIO * absolute))
+            steady = j not in goal_phases and _steady(rows)
             # a line drive's settled part: the second half of each demonstration's phase
             settled = [r[len(r) // 2:] for r in rows]
             if config.hold_pose and j > 0 and steady:
                 phase = phase.model_copy(update={"anchor_hold_pose": True})
             elif config.mean_line and j not in goal_phases and rows and \
-                    not phase.anchor_relative_pose and np.all(
-                        _within_spread(settled) <= HOLD_SPREAD_RATIO * _spread(settled)):
+                    not phase.anchor_relative_pose and _steady(settled):
                 phase = phase.model_copy(update={"anchor_line": demonstrated_line(settled)})
-                if view.anchor_stop_line:
-                    stops = [r[:, -1] for r in settled]
-                    within = float(np.average([s.std() for s in stops],
-                                              weights=[len(s) for s in stops]))
-                    if within <= HOLD_SPREAD_RATIO * float(np.concatenate(stops).std()):
-                        stop = float(np.mean([np.median(s) for s in stops]))
-                        phase = phase.model_copy(update={"anchor_stop": stop})
+                if view.anchor_stop_line and _steady(settled, _stop_column):
+                    stop = float(np.mean([np.median(r[:, -1]) for r in settled]))
+                    phase = phase.model_copy(update={"anchor_stop": stop})
         if config.x_envelope:
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
             phase = phase.model_copy(update={"anchor_x_range": x_range(view, parts)})
