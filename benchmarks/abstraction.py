@@ -8,7 +8,7 @@ peak memory. Also times planning the paper's 8-operator forklift task (including
 start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
-        [--only REGEX] [--threads 1] [--verbose]
+        [--only REGEX] [--threads 1] [--cegar-from-arity K] [--param-symmetry] [--verbose]
 """
 
 from __future__ import annotations
@@ -52,6 +52,12 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1,
                         help="clingo threads per solve (default 1: on a shared 2-core machine "
                              "a second thread mostly competes for the same core)")
+    parser.add_argument("--cegar-from-arity", type=int, default=None,
+                        help="search tiers with a label of at least this many parameters by "
+                             "proposing schemas on a ball of the leading graph and checking "
+                             "them on the learning graphs (cegar.py; default: never)")
+    parser.add_argument("--param-symmetry", action="store_true",
+                        help="break parameter symmetry in the joint program (strips.lp)")
     parser.add_argument("--verbose", action="store_true",
                         help="print the solver's search trace (tiers, grounding, solving "
                              "seconds, refutations), to see where the time goes")
@@ -68,7 +74,9 @@ def main() -> int:
     for family, graphs in fams.items():
         if args.only and not re.search(args.only, family):
             continue
-        solver = ASPAbstractionSolver(threads=args.threads)
+        solver = ASPAbstractionSolver(threads=args.threads,
+                                      cegar_from_arity=args.cegar_from_arity,
+                                      param_symmetry=args.param_symmetry)
         start = time.perf_counter()
 
         def trace(message: str, start: float = start) -> None:

@@ -58,6 +58,7 @@ from bop_core.abstraction.asp_program import (
     graph_facts,
     pddl_identifier,
 )
+from bop_core.abstraction.cegar import CegarProgram
 from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram, run_clingo
 from bop_core.abstraction.hints import EntityHints, hint_facts
 from bop_core.abstraction.types import Abstraction, AbstractionBounds
@@ -323,7 +324,15 @@ class ASPAbstractionSolver:
     tiers above the object cap (:meth:`_object_cap`), or below the object floor (a whole
     refuting graph that leads: more objects than the model refuted on the smaller graph,
     :meth:`_learn_from_refutation`), have their cost multiplied by
-    ``budget_growth ** defer_passes``, so they come that many passes later.
+    ``budget_growth ** defer_passes``, so they come that many passes later;
+    ``cegar_from_arity``: tiers in which some label has at least this many parameters are
+    searched by :class:`~bop_core.abstraction.cegar.CegarProgram` (schemas proposed on
+    the ``cegar_radius`` ball around node 0 of the leading graph, checked on the learning
+    graphs under assumptions, unsatisfiable cores as nogoods) instead of one joint
+    program (None, the default: never; hanoi1op_3x2's 5-object 3-predicate arity-3 tier
+    gets a model in 9-11 s instead of 20-60 s, but forklift's 2-object arity-2 tier in
+    none within 30 s, against 0.5 s jointly); ``param_symmetry``: the joint program also
+    breaks parameter symmetry (``strips.lp``; off by default, see there).
     """
 
     name = "asp"
@@ -333,7 +342,9 @@ class ASPAbstractionSolver:
                  max_action_arity: int = 3, domain_name: str = "learned",
                  max_ground_size: float = 6e5, budget_growth: float = 4.0,
                  max_split_labels: int = 3, split_from_arity: int = 3,
-                 extra_objects: int = 1, defer_passes: int = 2):
+                 extra_objects: int = 1, defer_passes: int = 2,
+                 cegar_from_arity: int | None = None, cegar_radius: int = 1,
+                 param_symmetry: bool = False):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -347,6 +358,9 @@ class ASPAbstractionSolver:
         self.split_from_arity = split_from_arity
         self.extra_objects = extra_objects
         self.defer_passes = defer_passes
+        self.cegar_from_arity = cegar_from_arity
+        self.cegar_radius = cegar_radius
+        self.param_symmetry = param_symmetry
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
         self._refuted_shape: dict[str, tuple[int, tuple[int, ...]]] = {}
@@ -825,6 +839,8 @@ class ASPAbstractionSolver:
                     if bounds.max_static_predicates is not None:
                         programs.append(f":- #count {{ P : static(P) }} > "
                                         f"{bounds.max_static_predicates}.")
+                    if self.param_symmetry:
+                        programs.append("param_symmetry.")
                     limit = min(slice_s, call_time - spent.get(config, 0.0))
                     if config == first_try:
                         # the retried tier's one long slice (blocks3ops' right tier on
@@ -842,9 +858,17 @@ class ASPAbstractionSolver:
                         f"{limit:.0f} s")
                     if resumed:
                         program, size = grounded.pop(config)
+                    elif self._use_cegar(config, learning, complete):
+                        proposer = self._proposer_programs(config, learning[0], labels, bounds,
+                                                           label_ids)
+                        program = CegarProgram(proposer, programs, self.threads)
+                        say(f"{mode}: {config}: schemas proposed on the "
+                            f"{self.cegar_radius}-step ball of {learning[0].name}, checked on "
+                            "the learning graphs")
                     else:
                         program = GroundedProgram(programs, [encoding_path("strips.lp")],
                                                   self.threads)
+                    if not resumed:
                         size = grounding_estimate(sum(len(g.edges) for g in learning), config,
                                                   config.predicate_arity(
                                                       bounds.max_predicate_arity),
@@ -878,6 +902,43 @@ class ASPAbstractionSolver:
                 queue, slice_s = again, slice_s * 2
             hard_passes += hard
         return None, {}
+
+    def _use_cegar(self, config: SearchConfig, learning: Sequence[TransitionGraph],
+                   complete: bool) -> bool:
+        """Whether ``config`` is searched by :class:`CegarProgram` (schemas proposed on a
+        ball of the leading graph, checked on the learning set) instead of one joint
+        program: complete mode, no entity hints, some label with at least
+        ``cegar_from_arity`` parameters, and a leading whole graph larger than its ball."""
+        if self.cegar_from_arity is None or not complete:
+            return False
+        widest = max(config.label_arities) if config.label_arities else config.action_arity
+        if widest < self.cegar_from_arity:
+            return False
+        if any(self._graph_hints(g.name) is not None for g in learning):
+            return False
+        leading = learning[0]
+        if leading.name in self._balls:
+            return False
+        ball, _ = ball_subgraph(leading, self.cegar_radius)
+        return len(ball.nodes) < len(leading.nodes)
+
+    def _proposer_programs(self, config: SearchConfig, leading: TransitionGraph,
+                           labels: Sequence[str], bounds: AbstractionBounds,
+                           label_ids: Mapping[str, int]) -> list[str]:
+        """The facts of a CEGAR tier's schema proposer: the tier's bounds and the ball of
+        ``cegar_radius`` around node 0 of the leading graph (instance 1, with the leading
+        graph's object range; boundary nodes keep their out-degrees)."""
+        programs = bound_facts(labels, config.predicates,
+                               config.predicate_arity(bounds.max_predicate_arity),
+                               config.action_arity, config.label_arities)
+        rng = (config.objects, config.objects) if bounds.num_objects else (1, config.objects)
+        ball, interior = ball_subgraph(leading, self.cegar_radius)
+        programs += graph_facts(GraphFacts(ball, 1, interior, rng,
+                                           boundary_degrees(leading, ball, interior)),
+                                dict(label_ids))
+        if bounds.max_static_predicates is not None:
+            programs.append(f":- #count {{ P : static(P) }} > {bounds.max_static_predicates}.")
+        return programs + ["param_symmetry."]
 
     @staticmethod
     def _implied(config: SearchConfig, refuted: set[SearchConfig]) -> bool:

@@ -68,6 +68,35 @@ changes(L) :- add(L,_,_,_).
 changes(L) :- del(L,_,_,_).
 :- label(L), not changes(L).
 
+% Parameter symmetry: the parameters of an action are interchangeable (renaming them gives
+% an equivalent model), so only models whose parameters are sorted by a key (descending,
+% ties allowed) are kept. A parameter's key sums a weight per schema atom mentioning it,
+% by kind (pre, add, del), the predicate's arity and the parameter's argument position; it
+% depends neither on the other parameters' numbers nor on the predicate slot, so sorting a
+% model's parameters by key, then renumbering its predicates and objects by first use
+% (the symmetry constraints above and below), keeps every constraint: no model is lost.
+% On with the fact param_symmetry (solver.py: the CEGAR proposer, and the joint program
+% with ASPAbstractionSolver(param_symmetry=True)); off with hints or types (they name
+% parameters by position) and for a given model. It speeds up refuting arity-3 tiers
+% (hanoi1op_3x2 objects<=6 predicates<=1 arity<=3: over 25 s -> 5.9 s; blocks4ops_3
+% objects<=3 predicates<=1 arity<=3: 12.8 s -> 2.4 s) but slowed the search for the
+% blocks4ops model (benchmark row 29.8 s without it, no model in 120 s with it, one run
+% each), so the joint program leaves it off by default.
+% (One aggregate compares two keys: a #sum bound to a variable would ground every value.)
+#defined param_symmetry/0.
+pweight(pre,1,1,1). pweight(pre,2,1,3). pweight(pre,2,2,9).
+pweight(add,1,1,27). pweight(add,2,1,81). pweight(add,2,2,243).
+pweight(del,1,1,729). pweight(del,2,1,2187). pweight(del,2,2,6561).
+pmention(L,X,pre,A,1,P,Y) :- param_symmetry, pre(L,P,X,Y), parity(P,A), A >= 1, X > 0.
+pmention(L,Y,pre,2,2,P,X) :- param_symmetry, pre(L,P,X,Y), parity(P,2), Y > 0.
+pmention(L,X,add,A,1,P,Y) :- param_symmetry, add(L,P,X,Y), parity(P,A), A >= 1, X > 0.
+pmention(L,Y,add,2,2,P,X) :- param_symmetry, add(L,P,X,Y), parity(P,2), Y > 0.
+pmention(L,X,del,A,1,P,Y) :- param_symmetry, del(L,P,X,Y), parity(P,A), A >= 1, X > 0.
+pmention(L,Y,del,2,2,P,X) :- param_symmetry, del(L,P,X,Y), parity(P,2), Y > 0.
+:- par(L,X), par(L,X+1), param_symmetry, not fmode, not anyhint,
+   #sum { W,1,K,A,Q,P,Y : pmention(L,X,K,A,Q,P,Y), pweight(K,A,Q,W) ;
+          -W,2,K,A,Q,P,Y : pmention(L,X+1,K,A,Q,P,Y), pweight(K,A,Q,W) } < 0.
+
 % every parameter is mentioned by the schema
 mentions(L,X) :- pre(L,_,X,_).   mentions(L,X) :- pre(L,_,_,X).
 mentions(L,X) :- add(L,_,X,_).   mentions(L,X) :- add(L,_,_,X).
@@ -129,6 +158,7 @@ val(I,M,P,O1,O2) :- tree(I,N,M,L), val(I,N,P,O1,O2), not edel(I,N,M,L,P,O1,O2).
 #defined tord/3.
 anyhint :- hint(_,_,_,_,_,_).
 anyhint :- otype(_,_,_).
+anyhint :- fptype(_,_,_).
 touse(I,O,3*T+1) :- tmap(I,N,M,L,(O,_,_)), tord(I,M,T), O > 0.
 touse(I,O,3*T+2) :- tmap(I,N,M,L,(_,O,_)), tord(I,M,T), O > 0.
 touse(I,O,3*T+3) :- tmap(I,N,M,L,(_,_,O)), tord(I,M,T), O > 0.
