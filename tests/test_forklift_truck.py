@@ -280,3 +280,27 @@ def test_a_pallet_just_set_down_keeps_its_pose_until_the_map_has_it():
     reported[:] = []
     sim.time = 3.0
     assert memory.observe() == []
+
+
+def test_the_executor_layout_of_an_anchored_base_drops_every_height_anchor(demos):
+    """The base unload is anchored in phases, each with the drop-off as height anchor; the
+    residual commands ``dz``, so the executor's layout has no height anchor, neither its
+    own nor any phase's (a full-size run's layout failed validation here)."""
+    from bop_core.oracle import PhaseAnchor
+
+    truck, ground = demos
+    _, base, _ = _layouts(truck, ground)
+    phases = (PhaseAnchor(action_anchor="?x2", held_entity="?x1", height_anchor="?x2",
+                          anchor_line=(-0.03, -0.007), anchor_stop=-0.01),
+              PhaseAnchor(action_anchor="?x2", height_anchor="?x2", anchor_hold_pose=True))
+    anchored = ObservationLayout.model_validate({
+        **base.model_dump(), "action_anchor": "?x2", "anchor_pose_dims": (0, 1, 2),
+        "anchor_height_dim": REFERENCE_NAMES.index("dz"), "height_anchor": "?x2",
+        "anchor_stop_line": True, "phase_anchors": [p.model_dump() for p in phases]})
+    new = ObservationLayout.model_validate({**anchored.model_dump(), "operator": NEW_OPERATOR})
+    plan = residual_for(anchored, new, {"?x2": ("z",)}, {"?x1": "?x1", "?x2": "?x2"})
+    executor = plan.executor_layout
+    assert executor.anchor_height_dim is None and executor.height_anchor is None
+    assert [p.height_anchor for p in executor.phase_anchors] == [None, None]
+    assert executor.phase_anchors[0].anchor_line == (-0.03, -0.007)
+    assert executor.phase_anchors[1].anchor_hold_pose

@@ -184,7 +184,10 @@ def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
     active = tuple(sorted(set(base_layout.active_action_dims) | set(dims)))
     height = {}
     if base_layout.anchor_height_dim in dims:  # the residual commands the height change
-        height = {"anchor_height_dim": None, "height_anchor": None}
+        phases = [p.model_copy(update={"height_anchor": None})
+                  for p in base_layout.phase_anchors]
+        height = {"anchor_height_dim": None, "height_anchor": None,
+                  "phase_anchors": tuple(p.model_dump() for p in phases)}
     executor = ObservationLayout.model_validate({
         **base_layout.model_dump(), "operator": new_layout.operator,
         "active_action_dims": active, "complementary_to": base_layout.operator,
