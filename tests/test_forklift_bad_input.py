@@ -117,9 +117,12 @@ def test_command_counter_restores_apply(load_demo):
     platform, _, _ = _setup(load_demo, watchdog=False)
     counter = CommandCounter(platform)
     platform.apply(np.zeros(5))
+    # a goal phase's reference goes to the navigation module (the load's approach)
+    from bop_forklift_adapt.control.reference import NAVIGATION_LEVEL
+    platform.apply(np.zeros(5), level=NAVIGATION_LEVEL)
     counter.remove()
     platform.apply(np.zeros(5))
-    assert counter.count == 1
+    assert counter.count == 2
 
 
 def test_unreachable_goal_is_built_from_relaxed_reachability(load_demo):

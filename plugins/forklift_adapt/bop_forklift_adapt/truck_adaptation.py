@@ -376,8 +376,11 @@ class _LiftTracker:
         self._apply = type(platform).apply.__get__(platform)
         platform.apply = self._tracked
 
-    def _tracked(self, action) -> None:
-        self._apply(action)
+    def _tracked(self, action, level: str | None = None) -> None:
+        if level is None:
+            self._apply(action)
+        else:  # a goal at another reference level (the navigation module's)
+            self._apply(action, level=level)
         self.peak = max(self.peak, float(self.platform.simulator.truth().forks.lift))
 
     def remove(self) -> None:
