@@ -62,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     from bop_forklift_adapt.training_config import forklift_training_config
     from bop_forklift_adapt.truck_adaptation import learned_run_with_skills
 
+    from bop_core.errors import BopError
+
     from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 
     began = time.perf_counter()
@@ -103,9 +105,14 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(run_scenario("nominal", executor, goal, initial_state=state))
     state = fresh()
     objects = sorted(library.manifest.entity_labels)
-    rows.append(run_scenario("unreachable goal", executor,
-                             unreachable_goal(library.domain, objects, state, goal),
-                             initial_state=state))
+    skipped = []
+    try:
+        impossible = unreachable_goal(library.domain, objects, state, goal)
+    except BopError as exc:  # a learned domain in which every atom is reachable
+        skipped.append(("unreachable goal", str(exc)))
+    else:
+        rows.append(run_scenario("unreachable goal", executor, impossible,
+                                 initial_state=state))
     state = fresh()
     rows.append(run_scenario("two pallets, one zone", executor,
                              two_pallets_one_zone(learned), initial_state=state))
@@ -122,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table(rows))
     for row in rows:
         print(f"  {row.scenario}: plan {row.plan}, {row.seconds:.1f} s")
+    for scenario, reason in skipped:
+        print(f"  {scenario}: not run ({reason[:200]})")
     print(f"seconds: {time.perf_counter() - began:.1f}")
     return 0
 
