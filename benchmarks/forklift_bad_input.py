@@ -63,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
     from bop_forklift_adapt.truck_adaptation import learned_run_with_skills
 
     from bop_core.errors import BopError
-
     from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 
     began = time.perf_counter()
