@@ -242,10 +242,11 @@ class _AnchoredMotion:
         stop-line predictions, where it hands over. ``hold_at_rest`` (m,
         ``ExecutorConfig.hold_line_at_rest``): once such a line drive's motion has begun
         (an advance of at least ``STILL_ADVANCE`` either way) and stands still (less than
-        that) this near where its demonstrations stop, the target stays where the frame stands, as far to the side
-        as the one it last sent (a side shift keeps its place) and with the frame's own
-        heading (no turning at standstill); only the advance along the anchor's x (clipped
-        as decoded) and the other dims act (:meth:`_rest_target`)."""
+        that) this near where its demonstrations stop, the target stays where the frame
+        stands, as far to the side as the one it last sent (a side shift keeps its place)
+        and with the frame's own heading (no turning at standstill); only the advance along
+        the anchor's x (clipped as decoded) and the other dims act (:meth:`_rest_target`).
+        """
         if view.anchor_stop_line and not view.anchor_x_absolute:
             if self.stops[0] != phase:
                 self.stops = (phase, deque(maxlen=STOP_MEMORY))

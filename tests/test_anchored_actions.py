@@ -534,8 +534,9 @@ def test_a_line_drive_at_rest_holds_its_line_while_the_other_dims_act():
     still at its stop line, a policy that asks for another lateral target and heading (an
     articulated vehicle swinging its front body at standstill) sends neither: the target
     keeps the lateral target last sent (the side shift stays) and the heading the tip has
-    (no steering at standstill), and the plain dim (``dz``, a lift) still acts, also through a jittering advance. Once the drive has moved on by more than the
-    reach (5 cm), before it began, while it pauses far from its stop line (aligning before
+    (no steering at standstill), and the plain dim (``dz``, a lift) still acts, also
+    through a jittering advance. Once the drive has moved on by more than the reach
+    (5 cm), before it began, while it pauses far from its stop line (aligning before
     driving in), where the policy predicts a stop the demonstrated one contradicts, and
     without the setting, the policy's own line is sent."""
     from types import SimpleNamespace
