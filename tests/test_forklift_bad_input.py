@@ -137,3 +137,17 @@ def test_unreachable_goal_is_built_from_relaxed_reachability(load_demo):
     platform, executor, start = _setup(load_demo, watchdog=False)
     row = run_scenario("unreachable goal", executor, goal, initial_state=start)
     assert row.failed_module == "planning" and row.commands == 0 and row.stopped
+
+
+def test_a_platform_reset_reaches_the_perception_the_watchdog_wraps(load_demo):
+    """The platform resets only its own perception, the watchdog; the wrapped yard
+    perception must forget the pallet picked up in the previous episode too (it kept
+    hiding that pallet at its site: every later scenario found no pallet)."""
+    platform, _, _ = _setup(load_demo, watchdog=False)
+    yard = platform.perception
+    PerceptionWatchdog.install(platform, WatchdogConfig())
+    yard._picked_landmarks["L0"] = np.zeros(2)  # the last episode picked this one up
+    truth = load_demo.start.metadata["truth"]
+    platform.reset(seed=2, start=VehicleState(**truth["vehicle"]),
+                   forks=ForkState(**truth["forks"]))
+    assert yard._picked_landmarks == {}

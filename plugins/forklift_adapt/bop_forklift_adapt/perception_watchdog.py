@@ -78,7 +78,13 @@ class PerceptionWatchdog:
         return watchdog
 
     def reset(self) -> None:
-        """Forget the counts and the pick-up places (call after a platform reset)."""
+        """Forget the counts and the pick-up places (call after a platform reset; resets
+        the wrapped perception too: the platform's reset reaches only the watchdog, and a
+        yard perception that still held the pallet set down in the previous episode saw
+        no pallet at its site)."""
+        inner_reset = getattr(self.inner, "reset", None)
+        if callable(inner_reset):
+            inner_reset()
         self._time: float | None = None
         self._dropout = 0
         self._stale: dict[str, int] = {}
