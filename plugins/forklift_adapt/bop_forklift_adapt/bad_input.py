@@ -65,10 +65,7 @@ class CommandCounter:
         platform.apply = self._counted
 
     def _counted(self, action: np.ndarray, level: str | None = None) -> None:
-        if level is None:
-            self._apply(action)
-        else:  # a goal at another reference level (the navigation module's)
-            self._apply(action, level=level)
+        self._apply(action, level=level)  # a goal phase sends the navigation level
         self.count += 1
         if self.fault is not None and self.fault_time is None and \
                 self.count >= (self.fault_after or 0):

@@ -377,10 +377,7 @@ class _LiftTracker:
         platform.apply = self._tracked
 
     def _tracked(self, action, level: str | None = None) -> None:
-        if level is None:
-            self._apply(action)
-        else:  # a goal at another reference level (the navigation module's)
-            self._apply(action, level=level)
+        self._apply(action, level=level)  # a goal phase sends the navigation level
         self.peak = max(self.peak, float(self.platform.simulator.truth().forks.lift))
 
     def remove(self) -> None:
