@@ -12,13 +12,14 @@ are trained there if it has none (small CI networks). Then
 :func:`~bop_forklift_adapt.truck_adaptation.adapt_to_truck` records the single
 ``unload_pallet_on_truck`` demonstration, finds the residual dims, trains the residual
 automaton and extends the learned domain with the operator and the truck slot (no ASP
-run). Printed: the residual dims and phase judges, the planned cycle (load -> navigate
--> unload on the truck) with its planning time and whether the learned domain orders
-the drive before the unload, then ``--trials`` runs of the new operator through the
+run). Printed: the residual dims, the lead-in the residual skill learns and where the
+base skill takes over, the planned cycle (load -> navigate -> unload on the truck)
+with its planning time and whether the learned domain orders the drive before the
+unload, then ``--trials`` runs of the new operator through the
 executor from poses drawn around the slot's approach (strong / soft success, failures by
 module), the residual check (in how many trials the forks rose above the bed: the
 residual policy's part), a check with the base automaton replaced by an open-loop
-replay of the demonstration's other dims (``--check-trials``; separates the residual
+replay of the demonstration after its lead-in (``--check-trials``; separates the residual
 and the combination from the base skill's quality) and the seconds of each stage.
 """
 
@@ -92,7 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"demonstration: {adaptation.demonstration.id}, {len(adaptation.demonstration.actions)}"
           f" periods; residual obs {adaptation.skill.residual_layout.dimension_names()}, "
           f"residual action dims {list(spec.action_dims)} (uncovered {spec.uncovered})")
-    print(f"phase judges: {spec.judges}")
+    handover = ", ".join(f"{n} {v:+.3f}" for n, v in zip(
+        adaptation.skill.residual_layout.dimension_names(), spec.handover_observation,
+        strict=False))
+    print(f"residual lead-in: {spec.lead_in_samples} periods, then the base "
+          f"{spec.base_operator} takes over at {handover}")
     print(f"slot {slot} = twin of {adaptation.extension.zone}; planned cycle "
           f"({plan_s:.2f} s): {' '.join(plan)}")
     print(f"  drive to the slot before unloading: {plan_is_ordered(plan, slot)}")

@@ -94,6 +94,13 @@ class PhaseAnchor(BaseModel):
     anchor_line: tuple[float, float] | None = None
     anchor_stop: float | None = None
 
+    @property
+    def is_plain(self) -> bool:
+        """A phase that sends plain control references in an anchored layout (no anchor,
+        held entity or height anchor; e.g. a complementary skill's residual prefix)."""
+        return self.action_anchor is None and self.held_entity is None and \
+            self.height_anchor is None and not self.anchor_x_absolute
+
 
 def canonical_layout_data(data: dict[str, Any]) -> dict[str, Any]:
     """A layout's JSON dict as it is fingerprinted: without the anchor fields when it has
@@ -258,14 +265,16 @@ class ObservationLayout(BaseModel):
         for k, phase in enumerate(self.phase_anchors):
             named = (phase.action_anchor, phase.held_entity, phase.height_anchor)
             anchored = self.action_anchor is not None
+            if anchored and phase.is_plain:
+                continue  # a phase of plain control references (PhaseAnchor.is_plain)
             if (phase.action_anchor is not None) != anchored or \
                     any(e is not None and e not in self.entities for e in named) or \
                     (phase.height_anchor is None) != (self.anchor_height_dim is None) or \
                     (phase.anchor_x_absolute and not anchored):
                 raise ValueError(f"phase_anchors[{k}] {phase.model_dump()}: a phase is "
-                                 "anchored exactly when the layout is, names entities among "
-                                 f"{self.entities} and has a height anchor exactly when "
-                                 "anchor_height_dim is set")
+                                 "anchored exactly when the layout is (or plain: no anchor "
+                                 f"at all), names entities among {self.entities} and has a "
+                                 "height anchor exactly when anchor_height_dim is set")
         if self.anchor_x_absolute and self.action_anchor is None:
             raise ValueError("anchor_x_absolute needs an action anchor")
         if self.anchor_hold_pose and (self.action_anchor is None or self.anchor_x_absolute):
@@ -293,8 +302,14 @@ class ObservationLayout(BaseModel):
         if not 0 <= phase < len(self.phase_anchors):
             raise OracleError(f"operator {self.operator!r}: no phase {phase} among its "
                               f"{len(self.phase_anchors)} anchored phases")
-        return self.model_copy(update={**self.phase_anchors[phase].model_dump(),
-                                       "phase_anchors": ()})
+        anchor = self.phase_anchors[phase]
+        if anchor.is_plain and self.action_anchor is not None:  # an unanchored view
+            plain = {**{k: v for k, v in OPTIONAL_FIELDS.items() if k != "reference_level"},
+                     "action_anchor": None, "anchor_pose_dims": (), "anchor_height_dim": None,
+                     "height_anchor": None, "held_entity": None, "phase_anchors": (),
+                     "reference_level": anchor.reference_level}
+            return ObservationLayout.model_validate({**self.model_dump(), **plain})
+        return self.model_copy(update={**anchor.model_dump(), "phase_anchors": ()})
 
     # --- identity -----------------------------------------------------------------------
     @property

@@ -11,11 +11,9 @@ import pytest
 from bop_forklift_adapt.complementary_skill import (
     ComplementarySkill,
     ComplementarySpec,
-    activity_breakpoints,
+    lead_in_end,
     load_complementary,
-    phase_judges,
     residual_for,
-    residual_segmentation,
     train_residual,
     uncovered_axes,
 )
@@ -162,18 +160,23 @@ def test_residual_of_the_truck_demonstration_is_the_slot_height(demos):
         residual_for(base, new, same, identity)
 
 
-def test_residual_phases_follow_the_lift(demos):
+def test_the_lead_in_is_the_raise_to_the_bed_at_standstill(demos):
     truck, ground = demos
-    dz = truck.actions[:, [3]]
-    cuts = activity_breakpoints(dz, 3)
+    dz = truck.actions[:, [REFERENCE_NAMES.index("dz")]]
+    end = lead_in_end(dz)
     lift = truck.observations["forks"][:, 1]
-    assert cuts is not None and len(cuts) == 2
-    assert lift[cuts[0]] > 1.75 and abs(lift[cuts[1]] - lift[cuts[0]]) < 0.02, \
-        "phase 0 raises the forks, phase 1 holds them until the lowering starts"
-    assert lift[-1] < lift[cuts[1]] - 0.05
-    judges = phase_judges(truck, cuts, (3,), (0, 1, 2, 3, 4))
-    assert judges[0] == ["residual"] and judges[1] == ["base"]
-    assert activity_breakpoints(np.zeros((50, 1)), 3) is None
+    assert lift[end] > 1.75, "the lead-in raises the forks to the bed"
+    assert lift[0] < 0.5 and lift[-1] < lift[end] - 0.05, "the base lowers them later"
+    drive = np.abs(truck.actions[:end, REFERENCE_NAMES.index("dx")])
+    assert drive.max() < 0.02, "the raise happens at standstill, in front of the truck"
+    # the ground unload's forks start at the carrying height: no lead-in to speak of
+    ground_dz = ground.actions[:, [REFERENCE_NAMES.index("dz")]]
+    assert lift[end] - truck.observations["forks"][0, 1] > 1.4
+    with pytest.raises(OracleError, match="never move"):
+        lead_in_end(np.zeros((50, 1)))
+    with pytest.raises(OracleError, match="never stand"):
+        lead_in_end(np.full((50, 1), 0.1))
+    assert lead_in_end(ground_dz) < len(ground_dz)
 
 
 class Constant:
@@ -201,18 +204,18 @@ def _automaton(actions, fire_after):
                            for j, (a, n) in enumerate(zip(actions, fire_after, strict=True))])
 
 
-def test_complementary_skill_replaces_the_residual_dims_and_waits_for_its_judges(demos):
+def test_complementary_skill_runs_the_residual_lead_in_then_the_base(demos):
     truck, ground = demos
     _, base_layout, new = _layouts(truck, ground)
-    plan = residual_for(base_layout, new, {"?x2": ("z",)}, {"?x1": "?x1", "?x2": "?x2"})
+    plan = residual_for(base_layout, new, {"?x2": ("z",)}, {"?x1": "?x1", "?x2": "?x2"}, 2)
     reduced = len(base_layout.active_action_dims)
     base = _automaton([np.full(reduced, 0.1), np.full(reduced, 0.2)], [1, 3])
-    residual = _automaton([[0.3], [-0.3]], [4, 1])
+    residual = _automaton([[0.3]], [4])
     spec = ComplementarySpec(operator=NEW_OPERATOR, base_operator="unload_pallet",
                              base_fingerprint=base_layout.fingerprint, uncovered=plan.uncovered,
                              observation_indices=plan.observation_indices,
-                             action_dims=plan.action_dims, judges=[["residual"], ["base"]],
-                             demonstration=truck.id)
+                             action_dims=plan.action_dims, demonstration=truck.id,
+                             lead_in_samples=40)
     skill = ComplementarySkill(base, residual, base_layout, plan.layout, plan.executor_layout,
                                spec)
     obs = np.zeros(new.observation_size)
@@ -223,34 +226,44 @@ def test_complementary_skill_replaces_the_residual_dims_and_waits_for_its_judges
         sent.append(action)
         skill.termination(np.stack(history))
         phases.append(skill.phase)
-    # phase 0 lasts until the residual fires (4 steps) although the base fired after 1;
-    # phase 1 until the base fires (3 steps)
-    assert phases == [0, 0, 0, 1, 1, 1, 1]
+    # the lead-in until the residual fires (4 steps); then the base's two phases, its
+    # phase histories starting when it takes over (phase 0 fires after 1 step, 1 after 3)
+    assert phases == [0, 0, 0, 1, 2, 2, 2, 2]
     dz = list(plan.executor_layout.active_action_dims).index(3)
-    assert [round(a[dz], 3) for a in sent] == [0.3] * 4 + [-0.3] * 3
     others = [i for i in range(len(sent[0])) if i != dz]
-    assert np.allclose(np.array(sent)[:4, others], 0.1)
+    sent = np.array(sent)
+    assert np.allclose(sent[:4, dz], 0.3) and np.allclose(sent[:4, others], 0.0), \
+        "the lead-in sets the residual dims and holds everything else"
+    assert np.allclose(sent[4], 0.1) and np.allclose(sent[5:], 0.2), "then the base acts alone"
     assert not skill.timed_out
     with pytest.raises(Exception, match="done"):
         skill.select_action(obs)
+    skill.reset()
+    assert skill.phase == 0 and not skill.done
+    with pytest.raises(Exception, match="one"):
+        ComplementarySkill(base, base, base_layout, plan.layout, plan.executor_layout, spec)
 
 
 def test_a_trained_residual_loads_as_one_skill_policy(demos, tmp_path):
     truck, ground = demos
     domain, base_layout, new = _layouts(truck, ground)
     identity = {"?x1": "?x1", "?x2": "?x2"}
-    plan = residual_for(base_layout, new, {"?x2": ("z",)}, identity)
+    plan = residual_for(base_layout, new, {"?x2": ("z",)}, identity, 2)
     config = forklift_training_config(0, small=True).model_copy(update={
         "diffusion": dict(hidden_dim=16, n_blocks=1, step_embedding_dim=8,
                           training_steps=20, batch_size=64, learning_rate=2e-3),
         "termination": dict(window=8, hidden_dim=8, layers=1, heads=1, delta=3,
                             training_steps=10, batch_size=64, learning_rate=2e-3)})
-    segmentation = residual_segmentation(truck, plan, 3, config)
-    assert segmentation.segmentations[0].signal == "residual activity"
     spec = train_residual(domain.action(NEW_OPERATOR), plan, truck,
-                          {"?x1": "pallet_a", "?x2": SLOT}, base_layout, 3, config, tmp_path)
-    assert spec.judges[0] == ["residual"]
-    base = _automaton([np.zeros(len(base_layout.active_action_dims))] * 3, [1, 1, 1])
+                          {"?x1": "pallet_a", "?x2": SLOT}, base_layout, config, tmp_path)
+    end = lead_in_end(truck.actions[:, [REFERENCE_NAMES.index("dz")]],
+                      min_still=config.segmentation.min_size)
+    assert spec.lead_in_samples == end
+    # the place's offset from the fork tip when the base takes over: the bed just below
+    assert spec.handover_observation[0] == pytest.approx(
+        1.7 - truck.observations["forks"][end, 1], abs=0.01)
+    assert -0.3 < spec.handover_observation[0] < 0.0
+    base = _automaton([np.zeros(len(base_layout.active_action_dims))] * 2, [1, 1])
     skill = load_complementary(tmp_path, NEW_OPERATOR, base, base_layout)
     assert skill.layout.operator == NEW_OPERATOR
     action = skill.select_action(np.zeros(new.observation_size))
@@ -282,11 +295,12 @@ def test_a_pallet_just_set_down_keeps_its_pose_until_the_map_has_it():
     assert memory.observe() == []
 
 
-def test_the_executor_layout_of_an_anchored_base_drops_every_height_anchor(demos):
-    """The base unload is anchored in phases, each with the drop-off as height anchor; the
-    residual commands ``dz``, so the executor's layout has no height anchor, neither its
-    own nor any phase's (a full-size run's layout failed validation here)."""
-    from bop_core.oracle import PhaseAnchor
+def test_the_executor_layout_of_an_anchored_base_puts_a_plain_lead_in_before_its_phases(demos):
+    """The base unload is anchored in phases, each with the drop-off as height anchor.
+    The executor's layout keeps them (the base lowers onto the bed by its own height
+    target) behind a plain lead-in phase in which the residual's ``dz`` is a plain
+    change and the other dims hold still."""
+    from bop_core.oracle import PhaseAnchor, expand_action
 
     truck, ground = demos
     _, base, _ = _layouts(truck, ground)
@@ -298,9 +312,27 @@ def test_the_executor_layout_of_an_anchored_base_drops_every_height_anchor(demos
         "anchor_height_dim": REFERENCE_NAMES.index("dz"), "height_anchor": "?x2",
         "anchor_stop_line": True, "phase_anchors": [p.model_dump() for p in phases]})
     new = ObservationLayout.model_validate({**anchored.model_dump(), "operator": NEW_OPERATOR})
-    plan = residual_for(anchored, new, {"?x2": ("z",)}, {"?x1": "?x1", "?x2": "?x2"})
-    executor = plan.executor_layout
-    assert executor.anchor_height_dim is None and executor.height_anchor is None
-    assert [p.height_anchor for p in executor.phase_anchors] == [None, None]
-    assert executor.phase_anchors[0].anchor_line == (-0.03, -0.007)
-    assert executor.phase_anchors[1].anchor_hold_pose
+    identity = {"?x1": "?x1", "?x2": "?x2"}
+    plan = residual_for(anchored, new, {"?x2": ("z",)}, identity, 2)
+    executor = ObservationLayout.model_validate_json(plan.executor_layout.model_dump_json())
+    assert executor.phase_anchors[0].is_plain
+    assert executor.phase_anchors[1:] == phases
+    lead_in = executor.for_phase(0)
+    assert lead_in.action_anchor is None and lead_in.anchor_height_dim is None
+    assert lead_in.active_action_dims == executor.active_action_dims
+    reference = expand_action(lead_in, np.arange(len(lead_in.active_action_dims), dtype=float))
+    assert reference.shape == (len(REFERENCE_NAMES),)
+    assert executor.for_phase(1).height_anchor == "?x2"
+    assert executor.for_phase(1).anchor_line == (-0.03, -0.007)
+    assert executor.for_phase(2).anchor_hold_pose
+    # a base anchored once for all its phases gets that anchoring in each of them
+    single = anchored.model_copy(update={"phase_anchors": ()})
+    plan = residual_for(single, new.model_copy(update={"phase_anchors": ()}),
+                        {"?x2": ("z",)}, identity, 2)
+    assert [p.action_anchor for p in plan.executor_layout.phase_anchors] == [None, "?x2", "?x2"]
+    with pytest.raises(OracleError, match="has 2 anchored phases, its automaton 3"):
+        residual_for(anchored, new, {"?x2": ("z",)}, identity, 3)
+    # half a plain phase (no anchor but a height anchor) is still refused
+    with pytest.raises(ValueError, match="anchored exactly when"):
+        ObservationLayout.model_validate({**anchored.model_dump(), "phase_anchors": [
+            PhaseAnchor(height_anchor="?x2").model_dump()]})

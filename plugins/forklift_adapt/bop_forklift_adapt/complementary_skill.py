@@ -17,30 +17,30 @@ and the drop-off place. The ``relative_translation`` / ``relative_rotation`` dim
 the base layout count as covered (they are what the base steers by). The residual policy
 commands the action dims along the uncovered axes (``d<axis>``: ``dz``, the fork lift).
 
-**Training** (:func:`train_residual`). One skill automaton on the residual layout from
-the single demonstration, with as many phases as the base automaton: a diffusion
-sub-policy ``residual obs -> residual action`` and a termination predictor per phase,
-written by :func:`bop_core.training.train_operator`. The phases are cut where the
-residual dims start or stop moving (:func:`activity_breakpoints`: the first ``J - 1``
-such changes, ``|a| > act_tolerance``); for the truck: raise the forks to the bed |
-hold them while driving in | lower and hold. The change points of the whole control
-reference would cut the long lift ramp in the middle, and a policy that only sees the
-relative height cannot tell "hold while driving in" from "lower" within one phase.
-(Fallback when the residual dims change less often: the core's change points.)
+**What the residual does: the lead-in** (:func:`lead_in_end`). The base skill is
+expressed relative to its entities (the unload's targets are poses and heights above
+the drop-off place), so once the uncovered offsets are back where the base
+demonstrations start (the forks as high above the bed as they are above the ground when
+a ground unload begins) the base skill sees its own kind of observation and does the
+rest unchanged: drive in, lower onto the bed, back out. What the base has never seen is
+the start: forks 1.6 m below the place. The residual skill is that lead-in, the first
+stretch of the new demonstration in which the residual dims move and come to rest (for
+the truck: the standstill raise to the bed height plus clearance), ended once they stand
+still for ``min_still`` samples.
 
-**Combination at run time** (:class:`ComplementarySkill`). The executor builds the
-full observation (the base layout's fields under the new operator's name). In phase
-``j``, the base automaton's sub-policy ``j`` computes the whole control reference from
-it, and the residual sub-policy ``j`` computes the residual dims from the residual
-slice of it. The sent reference is the base one with the residual dims *replaced*
-(not added): for the truck, the base steers, drives and shifts and the residual
-policy sets ``dz``. Phases are synchronised (a barrier): both automata leave phase
-``j`` together, when every *judge* of the phase has fired its termination at least once
-(each latches). An automaton judges phase ``j`` when its own action dims still move in
-the last ``end_window`` steps of that phase of the new demonstration (it can see the
-phase end): the lift ramp's end is judged by the residual, the end of driving in and of
-the retract by the base. A phase nobody judges is judged by the base. The phase step
-limit is the larger of the two automata's.
+**Training** (:func:`train_residual`). A one-phase skill automaton on the residual
+layout from the lead-in of the single demonstration: a diffusion sub-policy
+``residual obs -> residual action`` and a termination predictor, written by
+:func:`bop_core.training.train_operator`.
+
+**Combination at run time** (:class:`ComplementarySkill`). Phase 0 is the residual
+lead-in: the residual sub-policy sets the residual dims from the residual slice of the
+full observation and every other action dim is held at zero (plain control references:
+the executor layout's phase 0 is a plain phase, :attr:`bop_core.oracle.PhaseAnchor.
+is_plain`). When its termination fires, the base automaton runs all its phases as it
+was trained, on the full observation, and the skill is done when the base is: phase
+``j + 1`` of the skill is phase ``j`` of the base, with the base's phase anchors
+(height anchors included: the base lowers onto the bed by its own height target).
 """
 
 from __future__ import annotations
@@ -60,18 +60,17 @@ from bop_core.oracle import (
     POSITION_AXES,
     ObservationLayout,
     OracleError,
+    PhaseAnchor,
     expand_action,
     reduce_action,
     residual_layout,
 )
 from bop_core.planning.model import Action
-from bop_core.skills.anchored import with_plain_values
 from bop_core.skills.automaton import AutomatonStepInfo, SkillAutomaton
 from bop_core.training import TrainingConfig
 
 SPEC_FILE = "complementary.json"
 EXECUTOR_LAYOUT_FILE = "executor_layout.json"
-Judge = str  # "base" or "residual"
 
 
 class ResidualPlan(BaseModel):
@@ -153,8 +152,13 @@ def _widen_anchored(base_layout: ObservationLayout, layout: ObservationLayout,
 
 def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
                  uncovered: Mapping[str, tuple[str, ...]],
-                 parameter_map: Mapping[str, str]) -> ResidualPlan:
+                 parameter_map: Mapping[str, str], base_phases: int = 1) -> ResidualPlan:
     """The residual layout, the executor's layout and the index maps (module docstring).
+
+    The executor's layout is the base layout under the new operator's name with the
+    residual action dims active too; an anchored base gets a plain lead-in phase in
+    front of its ``base_phases`` phases (its own phase anchors, or its layout-level
+    anchoring once per phase).
 
     Raises :class:`~bop_core.oracle.OracleError` when nothing is uncovered (the skill is
     not complementary), the two layouts differ in their fields, or an uncovered axis has
@@ -182,16 +186,26 @@ def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
         "base_fingerprint": base_layout.fingerprint})
     indices = tuple(names.index(n) for n in residual.dimension_names())
     active = tuple(sorted(set(base_layout.active_action_dims) | set(dims)))
-    height = {}
-    if base_layout.anchor_height_dim in dims:  # the residual commands the height change
-        phases = [p.model_copy(update={"height_anchor": None})
-                  for p in base_layout.phase_anchors]
-        height = {"anchor_height_dim": None, "height_anchor": None,
-                  "phase_anchors": tuple(p.model_dump() for p in phases)}
+    phases = {}
+    if base_layout.action_anchor is not None:
+        own = list(base_layout.phase_anchors) or [PhaseAnchor(
+            action_anchor=base_layout.action_anchor, held_entity=base_layout.held_entity,
+            height_anchor=base_layout.height_anchor,
+            reference_level=base_layout.reference_level,
+            anchor_x_absolute=base_layout.anchor_x_absolute,
+            anchor_relative_pose=base_layout.anchor_relative_pose,
+            anchor_hold_pose=base_layout.anchor_hold_pose,
+            anchor_x_range=base_layout.anchor_x_range, anchor_line=base_layout.anchor_line,
+            anchor_stop=base_layout.anchor_stop)] * base_phases
+        if len(own) != base_phases:
+            raise OracleError(f"{base_layout.operator!r} has {len(own)} anchored phases, "
+                              f"its automaton {base_phases}")
+        lead_in = PhaseAnchor(reference_level=base_layout.reference_level)
+        phases = {"phase_anchors": tuple(a.model_dump() for a in (lead_in, *own))}
     executor = ObservationLayout.model_validate({
         **base_layout.model_dump(), "operator": new_layout.operator,
         "active_action_dims": active, "complementary_to": base_layout.operator,
-        "base_fingerprint": base_layout.fingerprint, **height})
+        "base_fingerprint": base_layout.fingerprint, **phases})
     return ResidualPlan(uncovered={k: tuple(v) for k, v in uncovered.items()},
                         layout=residual, executor_layout=executor,
                         observation_indices=indices, action_dims=dims)
@@ -207,61 +221,29 @@ class ComplementarySpec(BaseModel):
     uncovered: dict[str, tuple[str, ...]]
     observation_indices: tuple[int, ...]
     action_dims: tuple[int, ...]
-    judges: list[list[Judge]] = Field(min_length=1)
     demonstration: str
+    #: Samples of the demonstration's lead-in (the residual automaton's training data).
+    lead_in_samples: int = Field(ge=1)
+    #: The residual observation at the lead-in's end (what the base takes over from).
+    handover_observation: tuple[float, ...] = ()
 
 
-def activity_breakpoints(actions: np.ndarray, n_phases: int, act_tolerance: float = 0.02,
-                         min_size: int = 5) -> list[int] | None:
-    """The first ``n_phases - 1`` samples where ``actions`` (T, k) switch between moving
-    (some ``|a| > act_tolerance``) and still, each phase at least ``min_size`` long;
-    None when there are fewer such switches."""
+def lead_in_end(actions: np.ndarray, act_tolerance: float = 0.02, min_still: int = 5) -> int:
+    """The sample that ends the lead-in of ``actions`` (T, k), the residual dims of a
+    demonstration: the first one after they have moved (some ``|a| > act_tolerance``)
+    from which they stay still for ``min_still`` samples. Raises
+    :class:`~bop_core.oracle.OracleError` when they never move or never come to rest."""
     moving = (np.abs(np.asarray(actions, dtype=float)) > act_tolerance).any(axis=1)
-    switches = [t for t in range(1, len(moving)) if moving[t] != moving[t - 1]]
-    chosen: list[int] = []
-    for t in switches:
-        if t - (chosen[-1] if chosen else 0) >= min_size and len(moving) - t >= min_size:
-            chosen.append(t)
-        if len(chosen) == n_phases - 1:
-            return chosen
-    return None if n_phases > 1 else []
-
-
-def phase_judges(demo: Demonstration, breakpoints: Sequence[int], residual_dims: Sequence[int],
-                 base_dims: Sequence[int], act_tolerance: float = 0.02,
-                 end_window: int = 10) -> list[list[Judge]]:
-    """Per phase, the automata whose dims move in its last ``end_window`` steps of the
-    demonstration (module docstring)."""
-    bounds = [0, *breakpoints, len(demo.actions)]
-    out = []
-    other = [d for d in base_dims if d not in residual_dims]
-    for start, end in zip(bounds[:-1], bounds[1:], strict=True):
-        rows = np.abs(np.asarray(demo.actions[max(start, end - end_window):end], dtype=float))
-        judges = []
-        if other and (rows[:, other] > act_tolerance).any():
-            judges.append("base")
-        if (rows[:, list(residual_dims)] > act_tolerance).any():
-            judges.append("residual")
-        out.append(judges or ["base"])
-    return out
-
-
-def residual_segmentation(demo: Demonstration, plan: ResidualPlan, n_phases: int,
-                          config: TrainingConfig, act_tolerance: float = 0.02):
-    """The residual automaton's phases (module docstring) as a core SkillSegmentation."""
-    from bop_core.segmentation import Segmentation, SkillSegmentation, segment_skill
-
-    cuts = activity_breakpoints(np.asarray(demo.actions)[:, list(plan.action_dims)], n_phases,
-                                act_tolerance, config.segmentation.min_size)
-    if cuts is None:
-        return segment_skill([demo], config.segmentation, n_phases=n_phases)
-    times = np.asarray(demo.times, dtype=float)
-    segmentation = Segmentation(demonstration_id=demo.id, n_samples=len(demo.actions),
-                                breakpoints=tuple(cuts),
-                                breakpoint_times=tuple(float(times[b]) for b in cuts),
-                                signal="residual activity")
-    return SkillSegmentation(n_phases=n_phases, detected_phases={demo.id: n_phases},
-                             segmentations=[segmentation])
+    if not moving.any():
+        raise OracleError("the residual dims never move in the new demonstration: nothing "
+                          f"for a residual skill to learn (|a| <= {act_tolerance})")
+    first = int(np.argmax(moving))
+    for t in range(first + 1, len(moving) - min_still + 1):
+        if not moving[t:t + min_still].any():
+            return t
+    raise OracleError(f"the residual dims move from sample {first} on and never stand "
+                      f"still for {min_still} samples: the demonstration has no lead-in "
+                      "for the base skill to take over from")
 
 
 @contextmanager
@@ -291,23 +273,28 @@ def _digest(*parts: object) -> str:
 
 
 def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
-                   binding: Mapping[str, str], base_layout: ObservationLayout, n_phases: int,
-                   config: TrainingConfig, out_dir: str | Path, *, say=None) -> ComplementarySpec:
-    """Train the residual automaton of ``action`` from the single ``demo`` under
-    ``out_dir/<operator>/`` and write :data:`SPEC_FILE` and the executor's layout there.
-    Re-running with the same inputs skips the trained phases."""
+                   binding: Mapping[str, str], base_layout: ObservationLayout,
+                   config: TrainingConfig, out_dir: str | Path, *, say=None,
+                   act_tolerance: float = 0.02) -> ComplementarySpec:
+    """Train the one-phase residual automaton of ``action`` on the lead-in of the single
+    ``demo`` (:func:`lead_in_end`) under ``out_dir/<operator>/`` and write
+    :data:`SPEC_FILE` and the executor's layout there. Re-running with the same inputs
+    skips the training."""
+    from bop_core.segmentation import Segmentation, SkillSegmentation
     from bop_core.training import PreparedOperator, demonstration_observations, train_operator
 
     observations = demonstration_observations(demo, plan.layout, binding, config)
     actions = reduce_action(plan.layout, demo.actions)
-    segmentation = residual_segmentation(demo, plan, n_phases, config)
-    breakpoints = list(segmentation.segmentations[0].breakpoints)
+    end = lead_in_end(actions, act_tolerance, config.segmentation.min_size)
+    lead_in = Segmentation(demonstration_id=demo.id, n_samples=end, signal="residual lead-in")
+    segmentation = SkillSegmentation(n_phases=1, detected_phases={demo.id: 1},
+                                     segmentations=[lead_in])
     prepared = PreparedOperator(
         action=action, layout=plan.layout, demonstrations=[demo.id],
-        observations=[observations], actions=[actions], segmentation=segmentation,
+        observations=[observations[:end]], actions=[actions[:end]], segmentation=segmentation,
         fingerprint=_digest(config.model_dump(mode="json", exclude={"threads"}),
-                            plan.layout.fingerprint, demo.id, observations, actions,
-                            breakpoints))
+                            plan.layout.fingerprint, demo.id, observations[:end],
+                            actions[:end]))
     root = Path(out_dir)
     with _torch_threads(config.threads):
         record = train_operator(prepared, root, config, progress=False, say=say)
@@ -315,9 +302,8 @@ def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
         operator=action.name, base_operator=base_layout.operator,
         base_fingerprint=base_layout.fingerprint, uncovered=plan.uncovered,
         observation_indices=plan.observation_indices, action_dims=plan.action_dims,
-        judges=phase_judges(demo, breakpoints, plan.action_dims,
-                            base_layout.active_action_dims),
-        demonstration=demo.id)
+        demonstration=demo.id, lead_in_samples=end,
+        handover_observation=tuple(float(v) for v in observations[end]))
     op_dir = root / action.name
     plan.executor_layout.save(op_dir / EXECUTOR_LAYOUT_FILE)
     from bop_core.graph.io import atomic_write_text
@@ -328,19 +314,25 @@ def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
 
 
 class ComplementarySkill:
-    """The base automaton and the residual automaton as one SkillPolicy (module docstring).
+    """The residual lead-in, then the base automaton, as one SkillPolicy (module
+    docstring).
 
-    Exposes what the executor reads from an automaton: ``phase``, ``phase_name``,
-    ``done``, ``timed_out`` and ``last_info``.
+    Exposes what the executor reads from an automaton: ``phase`` (0 the lead-in, ``j + 1``
+    the base's phase ``j``), ``phase_name``, ``done``, ``timed_out``, ``last_info``,
+    ``handover_blocked`` and ``resume()``.
     """
 
     def __init__(self, base: SkillAutomaton, residual: SkillAutomaton,
                  base_layout: ObservationLayout, residual_layout_: ObservationLayout,
                  executor_layout: ObservationLayout, spec: ComplementarySpec):
-        if len(base.phases) != len(residual.phases) or len(spec.judges) != len(base.phases):
-            raise PolicyError(f"{spec.operator}: base automaton has {len(base.phases)} "
-                              f"phases, residual {len(residual.phases)}, judges "
-                              f"{len(spec.judges)}; they must agree")
+        if len(residual.phases) != 1:
+            raise PolicyError(f"{spec.operator}: the residual automaton has "
+                              f"{len(residual.phases)} phases; its lead-in is one")
+        if executor_layout.phase_anchors and \
+                len(executor_layout.phase_anchors) != len(base.phases) + 1:
+            raise PolicyError(f"{spec.operator}: the executor layout has "
+                              f"{len(executor_layout.phase_anchors)} phases, the lead-in and "
+                              f"the base automaton {1 + len(base.phases)}")
         if base_layout.fingerprint != spec.base_fingerprint:
             raise PolicyError(f"{spec.operator}: the residual was trained against base layout "
                               f"{spec.base_fingerprint[:12]}, the base skill now has "
@@ -354,95 +346,73 @@ class ComplementarySkill:
 
     # -- state ------------------------------------------------------------------------
     @property
+    def in_lead_in(self) -> bool:
+        return self._lead_in
+
+    @property
     def phase(self) -> int:
-        return self._phase
+        return 0 if self._lead_in else self.base.phase + 1
 
     @property
     def phase_name(self) -> str:
-        return f"phase_{self._phase}({'+'.join(self.spec.judges[self._phase])})"
+        return "lead_in(residual)" if self._lead_in else f"{self.base.phase_name}(base)"
 
     @property
     def done(self) -> bool:
-        return self._done
+        return not self._lead_in and self.base.done
 
     @property
     def timed_out(self) -> bool:
-        return self._timed_out
+        return self.residual.timed_out if self._lead_in else self.base.timed_out
 
     @property
     def last_info(self) -> AutomatonStepInfo | None:
-        return self._info
+        return (self.residual if self._lead_in else self.base).last_info
 
-    def _max_steps(self) -> int:
-        return max(self.base.phases[self._phase].max_steps,
-                   self.residual.phases[self._phase].max_steps)
+    @property
+    def handover_blocked(self) -> bool:
+        return self.base.handover_blocked
 
-    def _enter(self, phase: int) -> None:
-        self._phase, self._steps, self._latched = phase, 0, set()
-        self.base.phases[phase].policy.reset()
-        self.residual.phases[phase].policy.reset()
+    @handover_blocked.setter
+    def handover_blocked(self, value: bool) -> None:
+        # the lead-in ends by its own termination; the base's phases hand over as trained
+        self.base.handover_blocked = bool(value) and not self._lead_in
 
     # -- SkillPolicy ------------------------------------------------------------------
     def reset(self) -> None:
-        self._done = self._timed_out = False
-        self._info: AutomatonStepInfo | None = None
-        self._enter(0)
+        self._lead_in = True
+        self.residual.reset()
+        self.base.reset()
+
+    def resume(self) -> None:
+        """Keep running the base's last phase (the executor's effect check)."""
+        self.base.resume()
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
-        """Reduced action (executor layout's active dims) for the full observation."""
-        if self._done:
-            raise PolicyError(f"{self.spec.operator}: the skill is done; call reset()")
-        if self._steps >= self._max_steps():
-            self._done = self._timed_out = True
-            raise PolicyError(f"{self.spec.operator}: {self.phase_name} used its "
-                              f"{self._max_steps()} steps")
+        """Reduced action (the executor layout's active dims, as phase ``phase`` acts)
+        for the full observation."""
         obs = np.asarray(obs, dtype=float)
-        base_vector = np.asarray(self.base.phases[self._phase].policy.select_action(obs))
-        residual = expand_action(self.residual_layout, np.asarray(
-            self.residual.phases[self._phase].policy.select_action(obs[self._obs_index])))
-        self._steps += 1
-        self._info = AutomatonStepInfo(step=self._steps, phase=self._phase,
-                                       phase_name=self.phase_name, phase_step=self._steps,
-                                       threshold=0.5)
+        if self._lead_in:
+            residual = expand_action(self.residual_layout, np.asarray(
+                self.residual.select_action(obs[self._obs_index])))
+            full = np.zeros(self.layout.action_size)
+            full[self._dims] = residual[self._dims]  # everything else holds still
+            return reduce_action(self.layout, full)
+        base_vector = np.asarray(self.base.select_action(obs))
         if self.layout.action_anchor is not None:
-            # the base acts in its anchor's frame; the residual dims are plain ones
-            return with_plain_values(self.layout, _widen_anchored(
-                self.base_layout, self.layout, base_vector),
-                {int(d): float(residual[d]) for d in self._dims})
-        base = expand_action(self.base_layout, base_vector)
-        base[self._dims] = residual[self._dims]
-        return reduce_action(self.layout, base)
+            return _widen_anchored(self.base_layout, self.layout, base_vector)
+        return reduce_action(self.layout, expand_action(self.base_layout, base_vector))
 
     def termination(self, history: np.ndarray) -> float:
-        """Latch each acting automaton's termination; advance when all have fired."""
-        if self._done:
-            return 1.0 if not self._timed_out else 0.0
-        if self._steps == 0:
+        """The lead-in's termination on the residual view; once it fires, the base
+        automaton's on the full observation (the base's phase history starts then)."""
+        if not self._lead_in:
+            return float(self.base.termination(history))
+        rows = np.asarray(history, dtype=float)[:, self._obs_index]
+        probability = float(self.residual.termination(rows))
+        if self.residual.done and not self.residual.timed_out:
+            self._lead_in = False
             return 0.0
-        rows = np.asarray(history, dtype=float)[-self._steps:]
-        probabilities = []
-        for judge in self.spec.judges[self._phase]:
-            automaton = self.base if judge == "base" else self.residual
-            phase = automaton.phases[self._phase]
-            view = rows if judge == "base" else rows[:, self._obs_index]
-            p = phase.probability(view)
-            if p >= phase.resolved_threshold():
-                self._latched.add(judge)
-            probabilities.append(1.0 if judge in self._latched else p)
-        probability = min(probabilities)
-        assert self._info is not None
-        self._info.probability = probability
-        if set(self.spec.judges[self._phase]) <= self._latched:
-            if self._phase == len(self.spec.judges) - 1:
-                self._done = True
-                self._info.event = "done"
-                return 1.0
-            self._info.event = "advanced"
-            self._enter(self._phase + 1)
-            return 0.0
-        if self._steps >= self._max_steps():
-            self._done = self._timed_out = True
-            self._info.event = "timed_out"
         return probability
 
 
@@ -450,6 +420,8 @@ def load_complementary(directory: str | Path, operator: str, base: SkillAutomato
                        base_layout: ObservationLayout) -> ComplementarySkill:
     """The :class:`ComplementarySkill` trained by :func:`train_residual` under
     ``directory/<operator>``; errors name the missing or inconsistent file."""
+    from pydantic import ValidationError
+
     from bop_core.training import MinimumDurationTermination, OperatorRecord
 
     op_dir = Path(directory) / operator
@@ -457,7 +429,12 @@ def load_complementary(directory: str | Path, operator: str, base: SkillAutomato
     if not spec_path.is_file():
         raise PolicyFileError(f"{SPEC_FILE} is missing: no residual skill was trained for "
                               f"{operator!r} (train_residual)", source=spec_path)
-    spec = ComplementarySpec.model_validate_json(spec_path.read_text(encoding="utf-8"))
+    try:
+        spec = ComplementarySpec.model_validate_json(spec_path.read_text(encoding="utf-8"))
+    except ValidationError as exc:
+        raise PolicyFileError(f"not a residual skill spec of this version ({exc.error_count()} "
+                              "errors); retrain the residual (train_residual)",
+                              source=spec_path) from exc
     layout = ObservationLayout.load(op_dir / "layout.json")
     record = OperatorRecord.model_validate_json((op_dir / "record.json").read_text("utf-8"))
     residual = SkillAutomaton.load(op_dir / "automaton", expected_layout=layout)

@@ -202,7 +202,6 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
                    say=None) -> TruckAdaptation:
     """Steps 1-3 of the module docstring for a learned run with trained skills."""
     from bop_core.oracle import ObservationLayout, active_action_dimensions
-    from bop_forklift_adapt.training_config import FORKLIFT_PHASES
 
     if learned.library is None:
         raise BopError("the learned run has no trained skills; the truck skill builds on "
@@ -223,12 +222,10 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
         "active_action_dims": active_action_dimensions([demo.actions])})
     identity = {p: p for p in new_layout.entities}
     uncovered = uncovered_axes(base_rows, demo, binding, identity, prefix=config.pose_prefix)
-    plan = residual_for(base_layout, new_layout, uncovered, identity)
-    n_phases = config.n_phases.get(BASE_OPERATOR, FORKLIFT_PHASES[BASE_OPERATOR])
-    train_residual(action, plan, demo, binding, base_layout, n_phases, config, out_dir,
-                   say=say)
-    skill = load_complementary(out_dir, NEW_OPERATOR, learned.library.automaton(BASE_OPERATOR),
-                               base_layout)
+    base = learned.library.automaton(BASE_OPERATOR)
+    plan = residual_for(base_layout, new_layout, uncovered, identity, len(base.phases))
+    train_residual(action, plan, demo, binding, base_layout, config, out_dir, say=say)
+    skill = load_complementary(out_dir, NEW_OPERATOR, base, base_layout)
     places = [e for e in sorted(learned.hints.entities)
               if e not in {p.id for p in learned.scene.pallets}]
     extension = TruckSlotExtension.from_reference(slot, zone, places,
@@ -260,23 +257,36 @@ class _PhaseReplay:
         return float(self.step >= len(self.actions))
 
 
+def _base_spans(actions: np.ndarray, start: int, count: int, tolerance: float = 0.02
+                ) -> list[tuple[int, int]]:
+    """``count`` sample spans of ``actions[start:]`` for the base's phases: a new span
+    begins where the drive (``dx``, column 0) reverses (the unload's place, then its
+    retract). Raises :class:`~bop_core.errors.BopError` when it reverses too rarely."""
+    drive = np.asarray(actions, dtype=float)[:, 0]
+    cuts, sign = [], 0.0
+    for t in range(start, len(drive)):
+        if abs(drive[t]) > tolerance:
+            if sign and math.copysign(1.0, drive[t]) != sign and len(cuts) < count - 1:
+                cuts.append(t)
+            sign = math.copysign(1.0, drive[t])
+    if len(cuts) != count - 1:
+        raise BopError(f"the demonstration's drive reverses {len(cuts)} times after its "
+                       f"lead-in; the replay check needs {count - 1} for {count} base phases")
+    bounds = [start, *cuts, len(drive)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
+
+
 def replayed_base_skill(adaptation: TruckAdaptation) -> ComplementarySkill:
     """The truck skill with its *base* automaton replaced by an open-loop replay of the
-    new demonstration's non-residual dims, phase by phase (the residual automaton's
-    phases), and the trained residual automaton unchanged: a check of the residual policy
-    and of the combination that does not depend on the base skill's quality."""
+    new demonstration after its lead-in (one replayed phase per base phase, cut where the
+    drive reverses) and the trained residual lead-in unchanged: a check of the residual
+    policy and of the combination that does not depend on the base skill's quality."""
     from bop_core.oracle import reduce_action
-    from bop_core.segmentation import SkillSegmentation
     from bop_core.skills.automaton import SkillAutomaton, SkillPhase
 
     skill = adaptation.skill
-    if adaptation.skill_dir is None:
-        raise BopError("the adaptation does not know where its skill was trained")
-    segmentation = SkillSegmentation.model_validate_json(
-        (adaptation.skill_dir / "segmentation.json").read_text(encoding="utf-8"))
     demo = adaptation.demonstration
-    bounds = [0, *segmentation.segmentations[0].breakpoints, len(demo.actions)]
-    spans = list(zip(bounds[:-1], bounds[1:], strict=True))
+    spans = _base_spans(demo.actions, skill.spec.lead_in_samples, len(skill.base.phases))
     if skill.base_layout.action_anchor is None:
         actions = [reduce_action(skill.base_layout, demo.actions)] * len(spans)
     else:  # the base acts in its (phase's) anchor frame: replay the demonstration's targets
