@@ -32,6 +32,7 @@ from platforms.forklift_replay import DOMAIN, ReplaySkill, record_load_demo
 
 from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 from bop_core.oracle import build_layout, reduce_action
+from bop_core.errors import BopError
 from bop_core.planning.model import Atom
 
 
@@ -151,3 +152,33 @@ def test_a_platform_reset_reaches_the_perception_the_watchdog_wraps(load_demo):
     platform.reset(seed=2, start=VehicleState(**truth["vehicle"]),
                    forks=ForkState(**truth["forks"]))
     assert yard._picked_landmarks == {}
+
+
+def test_with_every_atom_reachable_the_unreachable_goal_is_an_exclusive_pair():
+    """A learned domain may make every atom reachable (the forklift can be anywhere);
+    the forklift at two places at once is still unreachable, and the planner proves it."""
+    from bop_forklift_adapt.bad_input import exclusive_pair
+
+    from bop_core.errors import UnsolvableTaskError
+    from bop_core.planning.fast_downward import FastDownwardPlanner
+    from bop_core.planning.model import Problem
+    from bop_core.planning.pddl_io import parse_domain
+
+    domain = parse_domain("""(define (domain drive) (:requirements :strips)
+      (:predicates (at ?l) (seen ?l))
+      (:action go :parameters (?a ?b) :precondition (and (at ?a))
+        :effect (and (at ?b) (seen ?b) (not (at ?a)))))""")
+    objects = ["l1", "l2"]
+    state = frozenset({Atom("at", ("l1",)), Atom("seen", ("l1",))})
+    assert relaxed_reachable(domain, objects, state) >= {Atom("at", ("l2",)),
+                                                          Atom("seen", ("l2",))}
+    assert exclusive_pair(domain, objects, state) == (Atom("at", ("l1",)), Atom("at", ("l2",)))
+    goal = unreachable_goal(domain, objects, state, {Atom("seen", ("l2",))})
+    assert goal == {Atom("seen", ("l2",)), Atom("at", ("l1",)), Atom("at", ("l2",))}
+    with pytest.raises(UnsolvableTaskError):
+        FastDownwardPlanner().plan(domain, Problem(name="twice", domain_name="drive",
+                                                   objects=tuple(objects), init=state,
+                                                   goal=frozenset(goal)))
+    # a single place: nothing is exclusive, nothing unreachable
+    with pytest.raises(BopError, match="no unreachable goal"):
+        unreachable_goal(domain, ["l1"], state)

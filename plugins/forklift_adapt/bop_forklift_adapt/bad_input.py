@@ -4,7 +4,8 @@ Three faults, each injected into a :class:`~bop_forklift_adapt.platform.Forklift
 run by a :class:`~bop_core.executor.Executor` (learned skills or scripted replays):
 
 - ``unreachable goal`` (:func:`unreachable_goal`: the task's goal plus an atom that no
-  action can make true from the start, found by delete-relaxed reachability): the
+  action can make true from the start, found by delete-relaxed reachability, or, in a
+  domain where every atom is reachable, two atoms no reachable state holds together): the
   planner proves there is no plan; the executor reports module ``"planning"`` and the
   platform receives no command. (:func:`two_pallets_one_zone` is the physically
   impossible goal of a learned run; whether its planner refuses it depends on how the
@@ -135,19 +136,50 @@ def relaxed_reachable(domain: Domain, objects: Sequence[str], state: Iterable[At
     return frozenset(reached)
 
 
+def exclusive_pair(domain: Domain, objects: Sequence[str], state: Iterable[Atom],
+                   max_states: int = 20000) -> tuple[Atom, Atom] | None:
+    """Two ground atoms that each hold in some state reachable from ``state`` but never
+    in the same one (the first such pair in sorted order; e.g. the forklift at two places),
+    found by exploring the grounded state space (at most ``max_states`` states); ``None``
+    when every pair of reachable atoms co-occurs or the space is larger."""
+    from bop_core.planning.state_space import reachable_state_graph
+
+    try:
+        _, states = reachable_state_graph(domain, objects, state, max_states=max_states,
+                                          name=domain.name)
+    except BopError:
+        return None
+    atoms = sorted(set().union(*states.values()), key=str)
+    together: set[tuple[Atom, Atom]] = set()
+    for reached in states.values():
+        ordered = sorted(reached, key=str)
+        together.update(itertools.combinations(ordered, 2))
+    for first, second in itertools.combinations(atoms, 2):
+        if (first, second) not in together:
+            return first, second
+    return None
+
+
 def unreachable_goal(domain: Domain, objects: Sequence[str], state: Iterable[Atom],
                      goal: Iterable[Atom] = ()) -> State:
     """``goal`` plus the first ground atom (predicates of ``domain`` over ``objects``, in
-    sorted order) that no plan from ``state`` can make true (:func:`relaxed_reachable`).
-    Raises :class:`~bop_core.errors.BopError` when every atom is reachable."""
+    sorted order) that no plan from ``state`` can make true (:func:`relaxed_reachable`);
+    when every atom is reachable, plus two atoms no reachable state holds together
+    (:func:`exclusive_pair`). Raises :class:`~bop_core.errors.BopError` when neither
+    exists."""
+    state = frozenset(state)
     reached = relaxed_reachable(domain, objects, state)
     for predicate in sorted(domain.predicates, key=lambda p: p.name):
         for args in itertools.product(sorted(objects), repeat=predicate.arity):
             atom = Atom(predicate.name, tuple(args))
             if atom not in reached:
                 return frozenset(goal) | {atom}
-    raise BopError(f"every atom of domain {domain.name!r} is reachable from the state; "
-                   "no unreachable goal can be built from them")
+    pair = exclusive_pair(domain, objects, state)
+    if pair is not None:
+        return frozenset(goal) | set(pair)
+    raise BopError(f"every atom of domain {domain.name!r} is reachable from the state and "
+                   "every pair of them holds together in some reachable state; no "
+                   "unreachable goal can be built from them")
 
 
 def run_scenario(name: str, executor, goal: Iterable[Atom | str], *,
