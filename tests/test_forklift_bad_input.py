@@ -30,9 +30,9 @@ from bop_forklift_adapt.sim.vehicle import VehicleState
 from bop_forklift_adapt.world import SceneSpec
 from platforms.forklift_replay import DOMAIN, ReplaySkill, record_load_demo
 
+from bop_core.errors import BopError
 from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
 from bop_core.oracle import build_layout, reduce_action
-from bop_core.errors import BopError
 from bop_core.planning.model import Atom
 
 
