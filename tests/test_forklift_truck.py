@@ -110,6 +110,20 @@ def test_true_states_with_the_slot_are_read_through_the_twin_zone():
     assert ext.valuation({"(misplaced pallet_a)"}, table) is None
 
 
+def test_a_zone_that_is_free_by_absence_gives_a_slot_without_atoms():
+    """A learned domain may say "free" by the absence of atoms (the n = 10 forklift run's
+    unload asks nothing of the place): the slot is then free without atoms."""
+    start = frozenset(a for a in START if a.predicate != "free")
+    ext = TruckSlotExtension.from_reference(SLOT, "zone_1", PLACES, start)
+    assert ext.slot_free_atoms() == frozenset()
+    at_zone = frozenset(a for a in AT_ZONE if a.predicate != "free")
+    table = {frozenset({"(at pallet_a zone_1)", "(forklift_at zone_1)"}): at_zone}
+    on_truck = ext.valuation({f"(at pallet_a {SLOT})", f"(forklift_at {SLOT})"}, table)
+    assert {Atom("at", ("pallet_a", SLOT)), Atom("forklift_at", (SLOT,)),
+            ext.marker("pallet_a")} <= on_truck
+    assert {a for a in on_truck if "zone_1" in a.args} == {Atom("ground_place", ("zone_1",))}
+
+
 @pytest.fixture(scope="module")
 def demos():
     """The single truck demonstration and one ground unload (the base skill's data)."""

@@ -129,11 +129,10 @@ class TruckSlotExtension(BaseModel):
     def from_reference(cls, slot: str, zone: str, places: Iterable[str],
                        reference: Iterable[Atom]) -> TruckSlotExtension:
         """The extension whose free-zone atoms come from ``reference``, a learned
-        valuation in which ``zone`` is free."""
+        valuation in which ``zone`` is free. None of its atoms may mention ``zone``: a
+        learned domain may say "free" by the absence of atoms (its unload then asks
+        nothing of the place); the slot is then free without atoms of its own."""
         atoms = frozenset(a for a in reference if mentions(a, zone))
-        if not atoms:
-            raise TruckExtensionError(f"no atom of the reference valuation mentions "
-                                      f"{zone!r}; pick another reference zone")
         return cls(slot=slot, zone=zone, places=tuple(places), zone_free_atoms=atoms)
 
     def static_atoms(self) -> frozenset[Atom]:
