@@ -8,7 +8,8 @@ Usage::
 
 Starts from a finished learning run (``--run``; by default one is learned with 10
 demonstrations per skill; it is copied to ``--out`` first and never written). Its skills
-are trained there if it has none (small CI networks). Then
+are trained there if it has none (the forklift runs' networks; ``--quick``: tiny ones).
+Then
 :func:`~bop_forklift_adapt.truck_adaptation.adapt_to_truck` records the single
 ``unload_pallet_on_truck`` demonstration, finds the residual dims, trains the residual
 automaton and extends the learned domain with the operator and the truck slot (no ASP
@@ -65,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
                            training_steps=300, batch_size=128, learning_rate=2e-3),
             termination=dict(window=16, hidden_dim=32, layers=1, heads=2, delta=4,
                              training_steps=150, batch_size=128, learning_rate=2e-3))
-    else:
-        config = forklift_training_config(args.seed, small=True)
+    else:  # the networks of the forklift runs: a CI-sized base skill cannot carry a pallet
+        config = forklift_training_config(args.seed)
     seconds = {}
     t0 = time.perf_counter()
     learned = learned_run_with_skills(args.run, args.out / "run", config, say)
