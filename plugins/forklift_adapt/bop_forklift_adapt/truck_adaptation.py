@@ -10,8 +10,9 @@
    copy of ``unload_pallet``'s schema and the slot is the twin of a free zone.
 3. **Skill** (:mod:`~bop_forklift_adapt.complementary_skill`): the oracle finds the
    residual dims (the relative height of the slot), the residual automaton is trained
-   from the single demonstration, and at run time it sets ``dz`` while the trained base
-   ``unload_pallet`` automaton does the rest.
+   on the demonstration's lead-in (the standstill raise to the bed), and at run time it
+   raises the forks until the slot sits below them as a ground zone does at the start
+   of a ground unload; then the trained base ``unload_pallet`` automaton does the rest.
 4. **Evaluation** (:func:`evaluate_truck_unload`): trials of the new operator through the
    :class:`~bop_core.executor.Executor` from perturbed poses in front of the slot, and the
    plan of the whole cycle (:func:`truck_cycle_plan`).
