@@ -350,3 +350,69 @@ def test_the_executor_layout_of_an_anchored_base_puts_a_plain_lead_in_before_its
     with pytest.raises(ValueError, match="anchored exactly when"):
         ObservationLayout.model_validate({**anchored.model_dump(), "phase_anchors": [
             PhaseAnchor(height_anchor="?x2").model_dump()]})
+
+
+def test_the_executor_runs_the_lead_in_then_the_base_and_the_pallet_ends_on_the_bed(demos):
+    """The combination on the simulated truck, through the Executor: the residual
+    lead-in (here the demonstration's own lead-in, replayed) raises the forks at
+    standstill, then the base automaton (the demonstration after its lead-in, replayed
+    phase by phase) drives in, lowers onto the bed and backs out."""
+    from bop_forklift_adapt.control.classical import ClassicalParams
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+    from bop_forklift_adapt.skill_io import entity_labels
+    from bop_forklift_adapt.truck_adaptation import _base_spans, load_and_approach_slot
+    from platforms.forklift_replay import ReplaySkill
+
+    from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
+    from bop_core.oracle import reduce_action
+
+    truck, ground = demos
+    domain, base_layout, new = _layouts(truck, ground)
+    identity = {"?x1": "?x1", "?x2": "?x2"}
+    plan = residual_for(base_layout, new, {"?x2": ("z",)}, identity, 2)
+    end = lead_in_end(reduce_action(plan.layout, truck.actions))
+    lead_in = SkillAutomaton([SkillPhase(policy=ReplaySkill(
+        reduce_action(plan.layout, truck.actions[:end])), max_steps=3 * end)])
+    spans = _base_spans(truck.actions, end, 2)
+    base_actions = reduce_action(base_layout, truck.actions)
+    base = SkillAutomaton([SkillPhase(policy=ReplaySkill(base_actions[a:b]),
+                                      max_steps=3 * (b - a), name=f"replay_{j}")
+                           for j, (a, b) in enumerate(spans)])
+    spec = ComplementarySpec(operator=NEW_OPERATOR, base_operator="unload_pallet",
+                             base_fingerprint=base_layout.fingerprint, uncovered=plan.uncovered,
+                             observation_indices=plan.observation_indices,
+                             action_dims=plan.action_dims, demonstration=truck.id,
+                             lead_in_samples=end)
+    skill = ComplementarySkill(base, lead_in, base_layout, plan.layout, plan.executor_layout,
+                               spec)
+    scene = truck_scene(default_scene(with_truck=False))
+    platform = ForkliftExecutionPlatform(scene)
+    platform.reset(seed=5, start=platform.start)
+    sim = platform.simulator
+    load_and_approach_slot(sim, "pallet_a", SLOT,
+                           ClassicalParams.model_validate(truck.metadata["operator"]))
+    platform.pallet_perception.restart()
+    platform.settle()
+    sim.contacts.reset()
+    phases = []
+    select = skill.select_action
+
+    def traced(obs):
+        phases.append((skill.phase, float(sim.truth().forks.lift)))
+        return select(obs)
+
+    skill.select_action = traced
+    only = domain.model_copy(update={"actions": (domain.action(NEW_OPERATOR),)})
+    executor = Executor(platform, only, {NEW_OPERATOR: OperatorSkill(skill, skill.layout)},
+                        entity_labels(scene), relation_evaluators=platform.relation_evaluators(),
+                        config=ExecutorConfig(check_states=False, log_observations=False))
+    start = {Atom.parse(t) for t in ("(loaded pallet_a)", f"(forklift_at {SLOT})",
+                                     f"(free {SLOT})", f"(truck_slot {SLOT})")}
+    outcome = executor.run([f"(on_truck_slot pallet_a {SLOT})"], start, name="truck")
+    assert outcome.success, outcome.reason
+    assert [p for p, _ in phases[:end]] == [0] * end and phases[end][0] == 1
+    assert max(lift for p, lift in phases if p == 0) < 1.9
+    assert phases[end][1] > 1.75, "the lead-in left the forks above the bed"
+    assert {p for p, _ in phases} == {0, 1, 2}
+    unload = sim.unload_outcome("pallet_a", SLOT)
+    assert unload.done and unload.displacement_m < 0.10, unload
