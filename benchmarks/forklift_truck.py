@@ -21,7 +21,9 @@ executor from poses drawn around the slot's approach (strong / soft success, fai
 module), the residual check (in how many trials the forks rose above the bed: the
 residual policy's part), a check with the base automaton replaced by an open-loop
 replay of the demonstration after its lead-in (``--check-trials``; separates the residual
-and the combination from the base skill's quality) and the seconds of each stage.
+and the combination from the base skill's quality), ``--cycle-trials`` whole learned
+cycles to the truck from the statistical evaluation's reset poses (load, navigate to the
+slot, unload on the truck, all learned) and the seconds of each stage.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--check-trials", type=int, default=5,
                         help="trials of the replayed-base check (0: skip)")
+    parser.add_argument("--cycle-trials", type=int, default=20,
+                        help="whole learned cycles to the truck from 5.2.1 reset poses: "
+                             "load, navigate to the slot, unload on the truck (0: skip)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_forklift_truck"))
     args = parser.parse_args(argv)
@@ -48,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     from bop_forklift_adapt.training_config import forklift_training_config
     from bop_forklift_adapt.truck_adaptation import (
         adapt_to_truck,
+        evaluate_truck_cycle,
         evaluate_truck_unload,
         learned_run_with_skills,
         replayed_base_skill,
@@ -60,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.quick:
         args.trials, args.check_trials = min(args.trials, 3), min(args.check_trials, 2)
+        args.cycle_trials = min(args.cycle_trials, 2)
         config = forklift_training_config(
             args.seed, small=True,
             diffusion=dict(hidden_dim=64, n_blocks=2, step_embedding_dim=32,
@@ -83,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     summary, rows = evaluate_truck_unload(adaptation, learned, args.trials, args.seed,
                                           progress=say)
     seconds["trials"] = time.perf_counter() - t0
+    cycle = None
+    if args.cycle_trials:
+        t0 = time.perf_counter()
+        cycle = evaluate_truck_cycle(adaptation, learned, args.cycle_trials, args.seed,
+                                     progress=say)
+        seconds["cycle trials"] = time.perf_counter() - t0
     check = None
     if args.check_trials:
         t0 = time.perf_counter()
@@ -113,6 +126,18 @@ def main(argv: list[str] | None = None) -> int:
     reasons = Counter(r.trial.failure.split(";")[0][:90] for r in rows if not r.trial.strong)
     for reason, count in reasons.most_common(4):
         print(f"  {count} x {reason}")
+    if cycle is not None:
+        summary, rows = cycle
+        failures = Counter(r.failed_module or "judged" for r in rows if not r.trial.strong)
+        print(f"whole learned cycle to the truck from 5.2.1 reset poses (sigma 0.4 m, 15 deg), "
+              f"{len(rows)} trials: strong {summary.strong_rate:.2f}, soft "
+              f"{summary.soft_rate:.2f}; failures by module {dict(failures)}")
+        plans = Counter(" ".join(r.plan) for r in rows if r.plan)
+        for text, count in plans.most_common(2):
+            print(f"  {count} x plan {text}")
+        reasons = Counter(r.trial.failure.split(";")[0][:90] for r in rows if not r.trial.strong)
+        for reason, count in reasons.most_common(4):
+            print(f"  {count} x {reason}")
     if check is not None:
         summary, rows = check
         landed = [r for r in rows if r.trial.outcome is not None and r.trial.outcome.done]

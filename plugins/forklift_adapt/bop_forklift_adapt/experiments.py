@@ -157,29 +157,49 @@ def evaluate_cycle(learned: LearnedForklift, trials: int, seed: int = 0, *,
     module towards the demonstrated goal
     (:class:`~bop_forklift_adapt.module_navigation.ModuleNavigationSkill`), which measures
     the learned load and unload skills on their own."""
-    from bop_forklift_adapt.navigation.navigator import navigate
     from bop_forklift_adapt.platform import ForkliftExecutionPlatform
 
-    say = progress or (lambda _m: None)
-    dist = distribution or ResetDistribution()
-    start_truth, goal_truth = cycle_truths(learned, pallet, target)
+    _, goal_truth = cycle_truths(learned, pallet, target)
     goal = learned.node_state(goal_truth)
     if goal is None:
         raise BopError(f"no training snapshot shows the goal state {sorted(goal_truth)}; "
                        "record more demonstrations (the user picks the goal among them)")
     skills = _skills(learned)
-    nominal = dist.nominal_tip(learned.scene, pallet)
-    staging = compose(nominal, (-dist.staging_back, 0.0, 0.0))
     platform = ForkliftExecutionPlatform(learned.scene)
     if navigation == "module":
         skills = {**skills, NAVIGATE: _module_navigation(learned, platform)}
     executor = _executor(platform, learned, skills, step_limit)
+    return run_cycle_trials(executor, goal, trials, seed, pallet=pallet, target=target,
+                            distribution=distribution, progress=progress)
+
+
+def run_cycle_trials(executor: Executor, goal, trials: int, seed: int = 0, *,
+                     pallet: str = "pallet_a", target: str = "zone_1",
+                     distribution: ResetDistribution | None = None, progress=None,
+                     before_trial=None) -> tuple[EvaluationSummary, list[CycleTrial]]:
+    """The trial loop of :func:`evaluate_cycle` for any executor over a
+    :class:`~bop_forklift_adapt.platform.ForkliftExecutionPlatform` (``executor.
+    platform``) whose scene has ``pallet`` and ``target`` (a zone or a truck slot):
+    reset at the staging pose, navigate with the navigation module to a reset pose drawn
+    from ``distribution`` around ``pallet``'s load approach, run the executor to
+    ``goal`` and judge the unload at ``target``. ``before_trial()`` runs after each
+    reset (e.g. to clear a perception wrapper's memory)."""
+    from bop_forklift_adapt.navigation.navigator import navigate
+
+    say = progress or (lambda _m: None)
+    dist = distribution or ResetDistribution()
+    platform = executor.platform
+    scene = platform.simulator.scene
+    nominal = dist.nominal_tip(scene, pallet)
+    staging = compose(nominal, (-dist.staging_back, 0.0, 0.0))
     rows: list[CycleTrial] = []
     for index, offset in enumerate(dist.sample_offsets(trials, seed)):
         tip = compose(nominal, tuple(float(v) for v in offset))
         sim = platform.simulator
         platform.reset(seed=seed * 1000 + index,
                        start=vehicle_pose_for_tip(staging, sim.config.forks))
+        if before_trial is not None:
+            before_trial()
         began = time.perf_counter()
         reached, failure = False, "reset pose not reached"
         try:

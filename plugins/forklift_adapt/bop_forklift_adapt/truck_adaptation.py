@@ -475,6 +475,29 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
     return EvaluationSummary(trials=tuple(r.trial for r in rows)), rows
 
 
+def evaluate_truck_cycle(adaptation: TruckAdaptation, learned: LearnedForklift, trials: int,
+                         seed: int = 0, *, pallet: str = "pallet_a",
+                         distribution: ResetDistribution | None = None,
+                         step_limit: int = 2500, progress=None
+                         ) -> tuple[EvaluationSummary, list]:
+    """``trials`` whole learned cycles to the truck, as the statistical evaluation runs
+    them (:func:`~bop_forklift_adapt.experiments.run_cycle_trials`: reset poses drawn
+    around ``pallet``'s load approach, sigma 0.4 m / 15 deg by default, reached by the
+    navigation module): the executor plans load -> navigate to the slot -> unload on the
+    truck and runs the learned skills, the new one included."""
+    from bop_forklift_adapt.experiments import run_cycle_trials
+    from bop_forklift_adapt.perception_watchdog import ReleasedPalletMemory
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+
+    platform = ForkliftExecutionPlatform(adaptation.scene)
+    memory = ReleasedPalletMemory.install(platform)
+    executor = truck_executor(platform, adaptation, learned, step_limit)
+    return run_cycle_trials(executor, truck_goal(adaptation, learned, pallet), trials, seed,
+                            pallet=pallet, target=adaptation.extension.slot,
+                            distribution=distribution, progress=progress,
+                            before_trial=memory.reset)
+
+
 def learned_run_with_skills(source: str | Path | None, work_dir: str | Path,
                             config: TrainingConfig, say=None) -> LearnedForklift:
     """A learned run with trained skills in ``work_dir``: ``source`` (a finished
