@@ -342,12 +342,18 @@ class OperatorSkill:
     """What the executor needs per operator: a SkillPolicy and its oracle layout.
 
     ``threshold`` is tau for policies that are not skill automata (an automaton knows
-    when it is done).
+    when it is done). ``entity_view`` is how the skill sees the entities it is bound to:
+    ``(entity, T_W_entity) -> T_W_entity'``, applied to each grounded entity's perceived
+    pose before the oracle observation and the anchored decoding (``None``: as
+    perceived). A skill trained before an entity existed can see it where its
+    demonstrations had such entities, e.g. a truck slot 1.7 m up at the ground height of
+    every zone the navigation skill was shown.
     """
 
     policy: Any
     layout: ObservationLayout
     threshold: float = 0.5
+    entity_view: Callable[[str, Pose], Pose] | None = None
 
 
 class ExecutorConfig(BaseModel):
@@ -842,15 +848,20 @@ class Executor:
         return estimates
 
     def _observation(self, layout: ObservationLayout, binding: Mapping[str, str],
-                     grounding: Grounding) -> tuple[np.ndarray, dict[str, Any], _Poses]:
+                     grounding: Grounding, view: Callable[[str, Pose], Pose] | None = None
+                     ) -> tuple[np.ndarray, dict[str, Any], _Poses]:
         """The oracle observation, the raw platform channels and the poses an anchored
-        layout decodes its actions with."""
+        layout decodes its actions with (each grounded entity's seen through ``view``,
+        :attr:`OperatorSkill.entity_view`)."""
         raw = self.platform.observe()
         if self.config.ee_channel not in raw:
             raise PerceptionError(f"the platform's observation has no channel "
                                   f"{self.config.ee_channel!r} (has {sorted(raw)})")
         ee = _pose_from_row(raw[self.config.ee_channel], self.config.ee_channel)
         poses = {e.track_id: e.pose for e in self._detections()}
+        if view is not None:
+            poses = {track: view(grounding.mapping[track], pose)
+                     if track in grounding.mapping else pose for track, pose in poses.items()}
         obs = build_observation(layout, poses, ee, binding, grounding=grounding)
         if not np.isfinite(obs).all():
             raise PerceptionError(f"oracle observation has NaN/inf: {obs.tolist()}")
@@ -899,7 +910,8 @@ class Executor:
         policy.reset()
         history: deque[np.ndarray] = deque(maxlen=self.config.history_length)
         try:
-            obs, raw, scene = self._observation(layout, binding, grounding)
+            obs, raw, scene = self._observation(layout, binding, grounding,
+                                                skill.entity_view)
         except BopError as exc:  # sensors, malformed poses, an observation the oracle refuses
             raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) from exc
         history.append(obs)
@@ -942,7 +954,8 @@ class Executor:
                 raise _OperatorFailure("platform", str(exc), result("aborted", str(exc))) from exc
             steps += 1
             try:
-                next_obs, raw, scene = self._observation(layout, binding, grounding)
+                next_obs, raw, scene = self._observation(layout, binding, grounding,
+                                                         skill.entity_view)
             except BopError as exc:
                 raise _OperatorFailure("perception", str(exc), result("aborted", str(exc))) \
                     from exc

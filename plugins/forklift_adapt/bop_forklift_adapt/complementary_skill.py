@@ -116,6 +116,22 @@ def uncovered_axes(base: Sequence[tuple[Demonstration, Mapping[str, str]]],
     return out
 
 
+def covered_values(base: Sequence[tuple[Demonstration, Mapping[str, str]]],
+                   uncovered: Mapping[str, tuple[str, ...]],
+                   parameter_map: Mapping[str, str], *, prefix: str = "pose.",
+                   ) -> dict[str, dict[str, float]]:
+    """New parameter -> uncovered world axis -> the value (m) the base demonstrations
+    held it at (their mean; they never varied it): where the skills trained before see
+    an entity of the new kind (for the truck slot: the ground height of every zone)."""
+    out: dict[str, dict[str, float]] = {}
+    for parameter, axes in uncovered.items():
+        base_parameter = parameter_map[parameter]
+        values = np.concatenate([_entity_positions(d, b[base_parameter], prefix)
+                                 for d, b in base if base_parameter in b])
+        out[parameter] = {a: float(values[:, POSITION_AXES.index(a)].mean()) for a in axes}
+    return out
+
+
 def _without_offsets(layout: ObservationLayout, drop: Mapping[str, tuple[str, ...]]
                      ) -> ObservationLayout:
     """``layout`` minus the ``offset`` axes in ``drop`` (entity -> axes), re-laid out."""
@@ -226,6 +242,8 @@ class ComplementarySpec(BaseModel):
     lead_in_samples: int = Field(ge=1)
     #: The residual observation at the lead-in's end (what the base takes over from).
     handover_observation: tuple[float, ...] = ()
+    #: :func:`covered_values`: where the skills trained before see the new entity.
+    covered: dict[str, dict[str, float]] = {}
 
 
 def lead_in_end(actions: np.ndarray, act_tolerance: float = 0.02, min_still: int = 5) -> int:
@@ -275,7 +293,9 @@ def _digest(*parts: object) -> str:
 def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
                    binding: Mapping[str, str], base_layout: ObservationLayout,
                    config: TrainingConfig, out_dir: str | Path, *, say=None,
-                   act_tolerance: float = 0.02) -> ComplementarySpec:
+                   act_tolerance: float = 0.02,
+                   covered: Mapping[str, Mapping[str, float]] | None = None
+                   ) -> ComplementarySpec:
     """Train the one-phase residual automaton of ``action`` on the lead-in of the single
     ``demo`` (:func:`lead_in_end`) under ``out_dir/<operator>/`` and write
     :data:`SPEC_FILE` and the executor's layout there. Re-running with the same inputs
@@ -303,7 +323,8 @@ def train_residual(action: Action, plan: ResidualPlan, demo: Demonstration,
         base_fingerprint=base_layout.fingerprint, uncovered=plan.uncovered,
         observation_indices=plan.observation_indices, action_dims=plan.action_dims,
         demonstration=demo.id, lead_in_samples=end,
-        handover_observation=tuple(float(v) for v in observations[end]))
+        handover_observation=tuple(float(v) for v in observations[end]),
+        covered={p: dict(v) for p, v in (covered or {}).items()})
     op_dir = root / action.name
     plan.executor_layout.save(op_dir / EXECUTOR_LAYOUT_FILE)
     from bop_core.graph.io import atomic_write_text

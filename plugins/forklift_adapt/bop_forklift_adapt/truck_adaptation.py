@@ -37,6 +37,7 @@ from bop_core.planning.model import Atom, Domain, State
 from bop_core.training import TrainingConfig
 from bop_forklift_adapt.complementary_skill import (
     ComplementarySkill,
+    covered_values,
     load_complementary,
     residual_for,
     train_residual,
@@ -225,7 +226,9 @@ def adapt_to_truck(learned: LearnedForklift, out_dir: str | Path, config: Traini
     uncovered = uncovered_axes(base_rows, demo, binding, identity, prefix=config.pose_prefix)
     base = learned.library.automaton(BASE_OPERATOR)
     plan = residual_for(base_layout, new_layout, uncovered, identity, len(base.phases))
-    train_residual(action, plan, demo, binding, base_layout, config, out_dir, say=say)
+    covered = covered_values(base_rows, uncovered, identity, prefix=config.pose_prefix)
+    train_residual(action, plan, demo, binding, base_layout, config, out_dir, say=say,
+                   covered=covered)
     skill = load_complementary(out_dir, NEW_OPERATOR, base, base_layout)
     places = [e for e in sorted(learned.hints.entities)
               if e not in {p.id for p in learned.scene.pallets}]
@@ -345,6 +348,31 @@ def truck_cycle_plan(adaptation: TruckAdaptation, learned: LearnedForklift,
     return steps, time.perf_counter() - began
 
 
+def slot_seen_as_ground(adaptation: TruckAdaptation):
+    """The :attr:`~bop_core.executor.OperatorSkill.entity_view` of the skills trained
+    before the truck: the slot at the values its uncovered axes had in the base
+    demonstrations (:func:`~bop_forklift_adapt.complementary_skill.covered_values`: on
+    the ground, where every zone the navigation skill was shown lies); other entities as
+    perceived. The navigation to the slot then drives to it like to a zone, with the
+    forks at the ground carrying height, and the truck skill's lead-in raises them."""
+    from bop_core.geometry import Pose
+    from bop_core.oracle import POSITION_AXES
+
+    slot = adaptation.extension.slot
+    place = adaptation.place_parameter
+    values = adaptation.skill.spec.covered.get(place, {})
+
+    def view(entity: str, pose: Pose) -> Pose:
+        if entity != slot or not values:
+            return pose
+        position = list(pose.position)
+        for axis, value in values.items():
+            position[POSITION_AXES.index(axis)] = value
+        return pose.model_copy(update={"position": tuple(position)})
+
+    return view
+
+
 def truck_executor(platform, adaptation: TruckAdaptation, learned: LearnedForklift,
                    step_limit: int = 2500, skill: ComplementarySkill | None = None
                    ) -> Executor:
@@ -354,7 +382,9 @@ def truck_executor(platform, adaptation: TruckAdaptation, learned: LearnedForkli
 
     library = learned.library
     assert library is not None
-    skills = {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name))
+    view = slot_seen_as_ground(adaptation)
+    skills = {name: OperatorSkill(policy=library.automaton(name), layout=library.layout(name),
+                                  entity_view=view)
               for name in library.manifest.operators}
     truck = skill or adaptation.skill
     skills[NEW_OPERATOR] = OperatorSkill(policy=truck, layout=truck.layout)
