@@ -848,7 +848,8 @@ class ASPAbstractionSolver:
                         limit = 2 * self.call_time_s
                         first_try = None
                     limit = limit if remaining is None else min(limit, remaining)
-                    optimize, total = self.optimize_time_s, None
+                    # the optimisation of a found model ends with the time limit too
+                    optimize, total = self.optimize_time_s, remaining
                     if len(configs) == 1 and remaining is not None:
                         # one tier (e.g. pinned by hints): no restarts, and the time left
                         # optimises the model (sparse partial graphs need it)

@@ -55,6 +55,13 @@ class ForkliftRunConfig(BaseModel):
     trials: int = Field(20, ge=1)
     long_horizon_trials: int = Field(3, ge=0)
     asp_time_limit_s: float = Field(180.0, gt=0)
+    #: Seconds the ASP solver may spend improving the first model it finds (within
+    #: ``asp_time_limit_s``). The graph is partial, so the first model may let operators
+    #: apply where no demonstration did: on the 30-demonstration run, cut after the
+    #: solver's default 4 s on a loaded machine, 189 such transitions (an unload with
+    #: nothing on the forks; every cycle failed); optimised to the proven optimum in
+    #: 29 s, 99, and the unload needs a loaded pallet and a free place.
+    asp_optimize_s: float = Field(90.0, gt=0)
     annotator: str = "reference"
     annotator_options: dict[str, Any] = {}
     review_threshold: float = Field(0.6, ge=0.0, le=1.0)
@@ -248,7 +255,7 @@ def learn(config: ForkliftRunConfig, run_dir: Path, progress: Progress | None = 
     with _timed(timings, "ASP abstraction"):
         say(f"learning the domain over {len(entities)} entities (time limit "
             f"{config.asp_time_limit_s:.0f} s)")
-        solver = ASPAbstractionSolver()
+        solver = ASPAbstractionSolver(optimize_time_s=config.asp_optimize_s)
         try:
             abstraction = solver.solve([asp_graph], None, config.asp_time_limit_s, say,
                                        assume_complete=False, hints={asp_graph.name: asp_hints})
