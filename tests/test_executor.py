@@ -422,3 +422,51 @@ def test_demonstrations_of_one_skill_must_share_their_reference_level():
                                                         "reference_level": None}})
     with pytest.raises(TrainingError, match="'on_1' at None.*'on_0' at 'half'|different"):
         reference_level("switch_on", demos)
+
+
+class RecordingSkill(ScriptedSliderSkill):
+    """The scripted skill, keeping the observations it was given."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.seen: list[np.ndarray] = []
+
+    def select_action(self, obs):
+        self.seen.append(np.asarray(obs, dtype=float).copy())
+        return super().select_action(obs)
+
+
+def test_an_entity_view_changes_how_one_skill_sees_its_entity():
+    """``OperatorSkill.entity_view`` moves the perceived pose of the grounded entity the
+    skill acts on before the oracle observation; other skills see it as perceived."""
+    from bop_core.geometry import Pose
+
+    seen_entities = []
+
+    def raised(entity: str, pose: Pose) -> Pose:
+        seen_entities.append(entity)
+        x, y, z = pose.position
+        return pose.model_copy(update={"position": (x, y, z + 0.5)}) \
+            if entity == "slider_c" else pose
+
+    first = []
+    for view in (None, raised):
+        platform = SliderPanel()
+        platform.reset(11, on="slider_a")
+        policy = RecordingSkill("switch_on")
+        skills = scripted_skills()
+        skills["switch_on"] = OperatorSkill(policy, layout("switch_on"), entity_view=view)
+        Executor(platform, DOMAIN, skills, ENTITY_LABELS,
+                 state_evaluator=PanelTruth(platform), config=ExecutorConfig(
+                     check_states=False)).run(on("slider_c"), on("slider_a"))
+        first.append(policy.seen[0])
+    names = layout("switch_on").dimension_names()
+    shift = first[1] - first[0]
+    assert shift[names.index("?x1.offset.z")] == pytest.approx(0.5)
+    unmoved = [i for i, n in enumerate(names)
+               if n in ("?x1.offset.x", "?x1.offset.y") or "rotation" in n]
+    assert np.allclose(shift[unmoved], 0.0, atol=1e-9), "only the position was moved"
+    assert np.linalg.norm(shift[[names.index(f"?x1.relative_translation.{a}")
+                                 for a in "xyz"]]) == pytest.approx(0.5)
+    assert "slider_c" in seen_entities and "slider_a" not in seen_entities, \
+        "switch_off acts on slider_a without the view"
