@@ -11,6 +11,7 @@ import pytest
 from bop_forklift_adapt.complementary_skill import (
     ComplementarySkill,
     ComplementarySpec,
+    covered_values,
     lead_in_end,
     load_complementary,
     residual_for,
@@ -168,6 +169,9 @@ def test_residual_of_the_truck_demonstration_is_the_slot_height(demos):
     assert new.dimension_names()[plan.observation_indices[0]] == "?x2.offset.z"
     assert plan.executor_layout.operator == NEW_OPERATOR
     assert plan.executor_layout.complementary_to == "unload_pallet"
+    # the skills trained before see the slot where every ground place was: at z = 0
+    covered = covered_values(base_rows, uncovered, identity)
+    assert covered["?x2"] == {"z": pytest.approx(0.0, abs=0.01)}
     # a ground unload adds nothing to the base skill: not complementary
     same = uncovered_axes(base_rows, ground, {"?x1": "pallet_a", "?x2": "zone_1"}, identity)
     with pytest.raises(OracleError, match="not complementary"):
