@@ -204,15 +204,9 @@ def residual_for(base_layout: ObservationLayout, new_layout: ObservationLayout,
     active = tuple(sorted(set(base_layout.active_action_dims) | set(dims)))
     phases = {}
     if base_layout.action_anchor is not None:
-        own = list(base_layout.phase_anchors) or [PhaseAnchor(
-            action_anchor=base_layout.action_anchor, held_entity=base_layout.held_entity,
-            height_anchor=base_layout.height_anchor,
-            reference_level=base_layout.reference_level,
-            anchor_x_absolute=base_layout.anchor_x_absolute,
-            anchor_relative_pose=base_layout.anchor_relative_pose,
-            anchor_hold_pose=base_layout.anchor_hold_pose,
-            anchor_x_range=base_layout.anchor_x_range, anchor_line=base_layout.anchor_line,
-            anchor_stop=base_layout.anchor_stop)] * base_phases
+        # a layout anchored once for all its phases: its own fields, once per phase
+        own = list(base_layout.phase_anchors) or [PhaseAnchor.model_validate(
+            {k: getattr(base_layout, k) for k in PhaseAnchor.model_fields})] * base_phases
         if len(own) != base_phases:
             raise OracleError(f"{base_layout.operator!r} has {len(own)} anchored phases, "
                               f"its automaton {base_phases}")
