@@ -97,7 +97,7 @@ class PhaseAnchor(BaseModel):
     @property
     def is_plain(self) -> bool:
         """A phase that sends plain control references in an anchored layout (no anchor,
-        held entity or height anchor; e.g. a complementary skill's residual prefix)."""
+        held entity or height anchor; e.g. a complementary skill's residual lead-in)."""
         return self.action_anchor is None and self.held_entity is None and \
             self.height_anchor is None and not self.anchor_x_absolute
 

@@ -361,10 +361,6 @@ class ComplementarySkill:
 
     # -- state ------------------------------------------------------------------------
     @property
-    def in_lead_in(self) -> bool:
-        return self._lead_in
-
-    @property
     def phase(self) -> int:
         return 0 if self._lead_in else self.base.phase + 1
 
