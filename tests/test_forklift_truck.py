@@ -364,7 +364,7 @@ def test_the_executor_runs_the_lead_in_then_the_base_and_the_pallet_ends_on_the_
     from bop_forklift_adapt.control.classical import ClassicalParams
     from bop_forklift_adapt.platform import ForkliftExecutionPlatform
     from bop_forklift_adapt.skill_io import entity_labels
-    from bop_forklift_adapt.truck_adaptation import _base_spans, load_and_approach_slot
+    from bop_forklift_adapt.truck_adaptation import base_spans, load_and_approach_slot
     from platforms.forklift_replay import ReplaySkill
 
     from bop_core.executor import Executor, ExecutorConfig, OperatorSkill
@@ -377,7 +377,7 @@ def test_the_executor_runs_the_lead_in_then_the_base_and_the_pallet_ends_on_the_
     end = lead_in_end(reduce_action(plan.layout, truck.actions))
     lead_in = SkillAutomaton([SkillPhase(policy=ReplaySkill(
         reduce_action(plan.layout, truck.actions[:end])), max_steps=3 * end)])
-    spans = _base_spans(truck.actions, end, 2)
+    spans = base_spans(truck.actions, end, 2)
     base_actions = reduce_action(base_layout, truck.actions)
     base = SkillAutomaton([SkillPhase(policy=ReplaySkill(base_actions[a:b]),
                                       max_steps=3 * (b - a), name=f"replay_{j}")

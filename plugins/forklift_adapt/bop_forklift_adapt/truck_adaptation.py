@@ -261,7 +261,7 @@ class _PhaseReplay:
         return float(self.step >= len(self.actions))
 
 
-def _base_spans(actions: np.ndarray, start: int, count: int, tolerance: float = 0.02
+def base_spans(actions: np.ndarray, start: int, count: int, tolerance: float = 0.02
                 ) -> list[tuple[int, int]]:
     """``count`` sample spans of ``actions[start:]`` for the base's phases: a new span
     begins where the drive (``dx``, column 0) reverses (the unload's place, then its
@@ -290,7 +290,7 @@ def replayed_base_skill(adaptation: TruckAdaptation) -> ComplementarySkill:
 
     skill = adaptation.skill
     demo = adaptation.demonstration
-    spans = _base_spans(demo.actions, skill.spec.lead_in_samples, len(skill.base.phases))
+    spans = base_spans(demo.actions, skill.spec.lead_in_samples, len(skill.base.phases))
     if skill.base_layout.action_anchor is None:
         actions = [reduce_action(skill.base_layout, demo.actions)] * len(spans)
     else:  # the base acts in its (phase's) anchor frame: replay the demonstration's targets
@@ -425,6 +425,20 @@ class _LiftTracker:
         self.platform.__dict__.pop("apply", None)
 
 
+def _truck_run(adaptation: TruckAdaptation, learned: LearnedForklift, step_limit: int,
+               skill: ComplementarySkill | None = None, keep_released: bool = True):
+    """``(platform, memory, executor)`` for truck trials: a fresh execution platform on
+    the adaptation's scene, its perception wrapped in
+    :class:`~bop_forklift_adapt.perception_watchdog.ReleasedPalletMemory` (``None`` when
+    not ``keep_released``) and :func:`truck_executor` on it."""
+    from bop_forklift_adapt.perception_watchdog import ReleasedPalletMemory
+    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
+
+    platform = ForkliftExecutionPlatform(adaptation.scene)
+    memory = ReleasedPalletMemory.install(platform) if keep_released else None
+    return platform, memory, truck_executor(platform, adaptation, learned, step_limit, skill)
+
+
 def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift, trials: int,
                           seed: int = 0, *, pallet: str = "pallet_a",
                           distribution: ResetDistribution | None = None,
@@ -439,7 +453,6 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
     the perception in
     :class:`~bop_forklift_adapt.perception_watchdog.ReleasedPalletMemory` (a pallet just
     set down on the bed keeps its pose until the map confirms it)."""
-    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
     from bop_forklift_adapt.sim.success import judge
 
     say = progress or (lambda _m: None)
@@ -448,11 +461,8 @@ def evaluate_truck_unload(adaptation: TruckAdaptation, learned: LearnedForklift,
                                              max_heading=math.radians(6.0))
     slot = adaptation.extension.slot
     goal = truck_goal(adaptation, learned, pallet)
-    from bop_forklift_adapt.perception_watchdog import ReleasedPalletMemory
-
-    platform = ForkliftExecutionPlatform(adaptation.scene)
-    memory = ReleasedPalletMemory.install(platform) if keep_released else None
-    executor = truck_executor(platform, adaptation, learned, step_limit, skill)
+    platform, memory, executor = _truck_run(adaptation, learned, step_limit, skill,
+                                            keep_released)
     start = platform.start
     rows: list[TruckTrial] = []
     for index, offset in enumerate(dist.sample_offsets(trials, seed)):
@@ -516,12 +526,8 @@ def evaluate_truck_cycle(adaptation: TruckAdaptation, learned: LearnedForklift, 
     navigation module): the executor plans load -> navigate to the slot -> unload on the
     truck and runs the learned skills, the new one included."""
     from bop_forklift_adapt.experiments import run_cycle_trials
-    from bop_forklift_adapt.perception_watchdog import ReleasedPalletMemory
-    from bop_forklift_adapt.platform import ForkliftExecutionPlatform
 
-    platform = ForkliftExecutionPlatform(adaptation.scene)
-    memory = ReleasedPalletMemory.install(platform)
-    executor = truck_executor(platform, adaptation, learned, step_limit)
+    _, memory, executor = _truck_run(adaptation, learned, step_limit)
     return run_cycle_trials(executor, truck_goal(adaptation, learned, pallet), trials, seed,
                             pallet=pallet, target=adaptation.extension.slot,
                             distribution=distribution, progress=progress,
