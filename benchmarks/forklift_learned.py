@@ -18,10 +18,11 @@ soft success, the ratio to the baseline's strong rate, learning and evaluation s
 and the learned load and unload alone (navigate executed by the navigation module towards
 the demonstrated goal, ``evaluate_cycle(..., navigation="module")``);
 with ``--long-horizon K`` also the two-pallet, two-zone task (operators, plan seconds,
-successes of K). Run directories stay under ``--out`` (reset-pose plots:
-``<out>/n<k>/reset_poses.png``). ``--reuse`` evaluates the skills a finished earlier run
-left in ``<out>/n<k>`` instead of learning again (an executor change needs no
-retraining; the learn column then says ``reused``).
+successes of K). Then one line per trial that lost strong success, with its reason. Run
+directories stay under ``--out`` (reset-pose plots: ``<out>/n<k>/reset_poses.png``).
+``--reuse`` evaluates the skills a finished earlier run left in ``<out>/n<k>`` instead
+of learning again (an executor change needs no retraining; the learn column then says
+``reused``).
 """
 
 from __future__ import annotations
@@ -118,7 +119,23 @@ def main(argv: list[str] | None = None) -> int:
           f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
     for n, reason in failed:
         print(f"{n:>11} learning failed: {reason[:200]}")
+    for n, summary, *_ in rows:
+        print_losses(f"n = {n}", summary)
+    print_losses("classical", baseline)
     return 0
+
+
+def print_losses(name: str, summary) -> None:
+    """One line per trial of ``summary`` that lost strong success: its index, soft or
+    failed, and the first reasons the judge or the executor gave."""
+    lost = [t for t in summary.trials if not t.strong]
+    if not lost:
+        return
+    print(f"\n{name}: {len(lost)} trial(s) without strong success")
+    for t in lost:
+        verdict = "soft" if t.soft else "failed"
+        reason = t.failure or ("; ".join(t.outcome.reasons) if t.outcome else "")
+        print(f"  trial {t.index:>3} {verdict:<6} {reason[:160]}")
 
 
 if __name__ == "__main__":
