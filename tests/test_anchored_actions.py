@@ -449,7 +449,7 @@ def test_a_held_entity_left_behind_stops_where_it_is_not_where_the_forks_go():
 
 def test_the_envelope_keeps_the_controlled_frame_within_the_demonstrated_depth():
     """A stop line predicted too deep cannot push the tip past the deepest demonstration."""
-    from bop_core.skills.anchored import X_RANGE_MARGIN, x_range
+    from bop_core.skills.anchored import APPROACH_FRACTION, X_RANGE_MARGIN, x_range
 
     anchor = planar(5.0, -2.0, 0.4)
     demos = [(np.stack([anchor @ planar(x, 0.0, 0.0) for x in np.linspace(-2.0, depth, 20)]),
@@ -461,7 +461,11 @@ def test_the_envelope_keeps_the_controlled_frame_within_the_demonstrated_depth()
     tip = anchor @ planar(1.10, 0.0, 0.0)
     deep = np.array([0.05, 0.0, 1.0, 0.0, 0.0, 1.35])  # 5 cm on, the stop line at 1.35 m
     assert decode_policy_action(lay, deep, tip, anchor)[0] == pytest.approx(0.05)
-    assert decode_policy_action(bounded, deep, tip, anchor)[0] == pytest.approx(high - 1.10)
+    # towards the envelope's end one advance covers only a fraction of the room left
+    assert decode_policy_action(bounded, deep, tip, anchor)[0] == \
+        pytest.approx(APPROACH_FRACTION * (high - 1.10))
+    past = anchor @ planar(high + 0.01, 0.0, 0.0)
+    assert decode_policy_action(bounded, deep, past, anchor)[0] == pytest.approx(0.0, abs=1e-9)
     back = deep.copy()
     back[0], back[-1] = -0.05, -3.0  # backing out is not limited by the depth
     assert decode_policy_action(bounded, back, tip, anchor)[0] == pytest.approx(-0.05)

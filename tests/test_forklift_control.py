@@ -230,3 +230,38 @@ def test_a_constant_reverse_reference_straightens_the_vehicle_whatever_its_artic
     assert vehicle.x < 4.0 - 1.0, "it backed up"
     # the straightening turns the rear body by a bounded amount, not a growing swing
     assert abs(vehicle.theta) < abs(start_gamma)
+
+
+@pytest.mark.parametrize(("fraction", "stops_within"), [(None, 0.006), (1.0, None)])
+def test_a_line_drive_stops_at_its_envelope_end_on_the_simulated_forklift(
+        monkeypatch, fraction, stops_within):
+    """A learned line drive that keeps asking for an operator's insertion pace (2.5 cm per
+    period) stops at the end of its demonstrated x envelope: each decoded advance covers
+    only ``APPROACH_FRACTION`` of the room left. Cut only at the end (fraction 1), the
+    acceleration-limited vehicle runs on past it by about v^2 / 2a."""
+    from bop_core.oracle import build_layout
+    from bop_core.planning.model import Action, Atom
+    from bop_core.skills import anchored
+    from bop_core.skills.anchored import decode_policy_action, planar_poses
+
+    if fraction is not None:
+        monkeypatch.setattr(anchored, "APPROACH_FRACTION", fraction)
+    action = Action(name="load", parameters=("?p",), preconditions=(Atom("free", ("?p",)),),
+                    add_effects=(Atom("held", ("?p",)),))
+    end = 1.13
+    layout = build_layout(action, action_demonstrations=[np.ones((3, 5))],
+                          action_names=["dx", "dy", "dtheta", "dz", "gamma"]).model_copy(
+        update={"action_anchor": "?p", "anchor_pose_dims": (0, 1, 2),
+                "anchor_x_range": (-3.0, end)})
+    sim = ForkliftSimulator()
+    sim.reset(seed=0, start=(2.0, 0.0, 0.0))
+    anchor = sim.fork_tip_matrix() @ se3_matrix(-0.4, 0.0, 0.0)  # the tip at x = 0.4
+    policy = np.array([0.025, 0.0, 1.0, 0.0, 0.0, 0.0])  # advance, y, cos, sin, dz, gamma
+    deepest = -np.inf
+    for _ in range(80):
+        sim.step(decode_policy_action(layout, policy, sim.fork_tip_matrix(), anchor))
+        deepest = max(deepest, planar_poses(np.linalg.inv(anchor) @ sim.fork_tip_matrix())[0, 0])
+    if stops_within is not None:
+        assert end - 0.01 < deepest <= end + stops_within
+    else:
+        assert deepest > end + 0.015  # what the fraction prevents

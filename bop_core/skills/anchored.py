@@ -101,6 +101,21 @@ than 1.133 m into a pallet whose backrest contact starts at 1.145 m); the execut
 advances it out of that range plus :data:`X_RANGE_MARGIN` (:func:`x_range`). A stop line
 predicted a few centimetres too deep (the network's draws spread most at the end of a
 drive) then cannot push the backrest into the pallet.
+
+Approach (:data:`APPROACH_FRACTION`). A control reference is a displacement for one
+control period, and a controller that turns it into a speed (the forklift's: advance /
+period, reached with its acceleration limit) arrives at a line at the speed of the last
+full advance. Cut only at the line, a learned load that asked for 4-9 cm per period up to
+its envelope's end (the operators' own references fall off towards their insertion depth)
+came in at 0.26 m/s and ran 2.6-3.4 cm past it, into the backrest's contact 1.5 cm beyond
+(the 30-demonstration run: 1275 N in 4 of 6 traced loads). Each decoded advance towards
+the envelope's end therefore covers at most this fraction of the room left, so the drive
+slows geometrically over its last centimetres and stops there: the speed it asks for is
+then ``fraction / period`` times the room, and following that needs a deceleration of
+``fraction / period`` times the speed, 0.8 m/s^2 at 0.26 m/s for the forklift's 0.3 and
+0.1 s, within its 1 m/s^2. (A stop line is where the
+demonstrations stop, reached at their own pace; an envelope's end is the deepest any of
+them went, a limit not to be reached at speed.)
 """
 
 from __future__ import annotations
@@ -130,6 +145,9 @@ HOLD_SPREAD_RATIO = 0.25
 #: deeper than the deepest demonstration still touched the forklift's backrest (the
 #: vehicle runs on a little past its target).
 X_RANGE_MARGIN = 0.0
+#: The largest fraction of the room left to the end of the ``x`` envelope that one
+#: decoded advance covers (module docstring, "Approach").
+APPROACH_FRACTION = 0.3
 
 
 class AnchoredActions(BaseModel):
@@ -400,10 +418,13 @@ def anchored_advance(layout, ee_target: np.ndarray, ee: np.ndarray, anchor: np.n
     return float(target[0] - now[0])
 
 
-def _short_of(advance: float, room: float) -> float:
-    """``advance`` (m) cut so it does not pass a line ``room`` (m) ahead (+) or behind
-    (-); a line already passed holds the motion towards it at zero."""
-    return min(advance, max(room, 0.0)) if advance > 0 else max(advance, min(room, 0.0))
+def _short_of(advance: float, room: float, fraction: float = 1.0) -> float:
+    """``advance`` (m) cut so it covers at most ``fraction`` of the ``room`` (m) left to a
+    line ahead (+) or behind (-) (1: it does not pass the line; less: the drive slows down
+    to it, module docstring "Approach"); a line already passed holds the motion towards
+    it at zero."""
+    limit = fraction * room
+    return min(advance, max(limit, 0.0)) if advance > 0 else max(advance, min(limit, 0.0))
 
 
 def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.ndarray,
@@ -433,7 +454,8 @@ def decode_policy_action(layout, vector: np.ndarray, ee: np.ndarray, anchor: np.
         lateral, heading = lateral + now[1], heading + now[2]
     if layout.anchor_x_range is not None and not layout.anchor_x_absolute:
         low, high = layout.anchor_x_range
-        advance = _short_of(advance, (high if advance > 0 else low) - now[0])
+        advance = _short_of(advance, (high if advance > 0 else low) - now[0],
+                            APPROACH_FRACTION)
     if layout.anchor_line is not None:
         lateral, heading = layout.anchor_line
     if layout.anchor_hold_pose:
