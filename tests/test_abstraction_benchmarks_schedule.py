@@ -56,7 +56,9 @@ def _solve(name: str, bounds: tuple[int, int, int], objects: tuple[int, int], *,
            threads: int, limit: float, optimize: float):
     """The graph ``name`` of ../shared/graphs and one solve of the STRIPS encoding on it
     with ``bounds`` (predicates, predicate arity, action arity) and an object range: up to
-    ``limit`` s to a first model, then ``optimize`` s of optimisation."""
+    ``limit`` s to a first model, then ``optimize`` s of optimisation. The limits below
+    are several times what a quiet 2-core machine needs (a loaded one ran the 30 s one
+    out): they bound a hung solve, the times themselves are benchmarks/abstraction.py's."""
     graph = read_graph(GRAPHS / name)
     labels = sorted(graph.labels)
     ids = {lab: k for k, lab in enumerate(labels, start=1)}
@@ -70,7 +72,7 @@ def _solve(name: str, bounds: tuple[int, int, int], objects: tuple[int, int], *,
 def test_grid_model_with_two_predicates_is_found_and_verified():
     # the 3x4 grid has a 2-predicate model over 6 or 7 objects (at/1 over rows and
     # columns, static adjacency); with one grounding per edge it is found in seconds
-    graph, out = _solve("grid1ops_3x4.lp", (2, 2, 2), (1, 7), threads=1, limit=20.0,
+    graph, out = _solve("grid1ops_3x4.lp", (2, 2, 2), (1, 7), threads=1, limit=60.0,
                         optimize=1.0)
     assert out.status == "sat"
     states = {n: out.model.node_states[1].get(n, frozenset()) for n in graph.nodes}
@@ -92,7 +94,7 @@ def _first_use(domain, predicate: str) -> int:
 
 def test_same_arity_predicates_are_numbered_in_order_of_first_use():
     # predicate symmetry breaking: slots of one arity appear in order of first use
-    graph, out = _solve("blocks4ops_3.lp", (5, 2, 2), (3, 3), threads=2, limit=30.0,
+    graph, out = _solve("blocks4ops_3.lp", (5, 2, 2), (3, 3), threads=2, limit=120.0,
                         optimize=0.5)
     assert out.status == "sat"
     preds = out.model.domain.predicates
