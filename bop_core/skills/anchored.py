@@ -105,17 +105,16 @@ drive) then cannot push the backrest into the pallet.
 Approach (:data:`APPROACH_FRACTION`). A control reference is a displacement for one
 control period, and a controller that turns it into a speed (the forklift's: advance /
 period, reached with its acceleration limit) arrives at a line at the speed of the last
-full advance. Cut only at the line, a learned load that asked for 4-9 cm per period up to
-its envelope's end (the operators' own references fall off towards their insertion depth)
-came in at 0.26 m/s and ran 2.6-3.4 cm past it, into the backrest's contact 1.5 cm beyond
-(the 30-demonstration run: 1275 N in 4 of 6 traced loads). Each decoded advance towards
-the envelope's end therefore covers at most this fraction of the room left, so the drive
-slows geometrically over its last centimetres and stops there: the speed it asks for is
-then ``fraction / period`` times the room, and following that needs a deceleration of
-``fraction / period`` times the speed, 0.8 m/s^2 at 0.26 m/s for the forklift's 0.3 and
-0.1 s, within its 1 m/s^2. (A stop line is where the
-demonstrations stop, reached at their own pace; an envelope's end is the deepest any of
-them went, a limit not to be reached at speed.)
+full advance. Cut only at the line, a learned load that asked for 2-9 cm per period up to
+its envelope's end came in at 0.26 m/s and ran 2.6-3.4 cm past it, into the backrest's
+contact 1.5 cm beyond (the 30-demonstration run: 1275 N in 4 of 6 traced loads). Each
+decoded advance towards the envelope's end therefore covers at most this fraction of the
+room left, so the drive slows geometrically over its last centimetres and stops there:
+the speed it asks for is then ``fraction / period`` times the room, and following that
+takes a deceleration of ``fraction / period`` times the speed (0.8 m/s^2 at 0.26 m/s with
+the forklift's 0.3 and 0.1 s, within its 1 m/s^2). Stop lines keep the plain cut: a stop
+line is where the demonstrations stop, reached at their own pace; the envelope's end is
+the deepest any of them went, a limit not to be reached at speed.
 """
 
 from __future__ import annotations
