@@ -127,15 +127,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def print_losses(name: str, summary) -> None:
     """One line per trial of ``summary`` that lost strong success: its index, soft or
-    failed, and the first reasons the judge or the executor gave."""
+    failed, and the start of its failure text (the judge's and the executor's reasons)."""
     lost = [t for t in summary.trials if not t.strong]
     if not lost:
         return
     print(f"\n{name}: {len(lost)} trial(s) without strong success")
     for t in lost:
         verdict = "soft" if t.soft else "failed"
-        reason = t.failure or ("; ".join(t.outcome.reasons) if t.outcome else "")
-        print(f"  trial {t.index:>3} {verdict:<6} {reason[:160]}")
+        print(f"  trial {t.index:>3} {verdict:<6} {t.failure[:160]}")
 
 
 if __name__ == "__main__":

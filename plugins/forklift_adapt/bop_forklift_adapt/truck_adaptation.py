@@ -262,7 +262,7 @@ class _PhaseReplay:
 
 
 def base_spans(actions: np.ndarray, start: int, count: int, tolerance: float = 0.02
-                ) -> list[tuple[int, int]]:
+               ) -> list[tuple[int, int]]:
     """``count`` sample spans of ``actions[start:]`` for the base's phases: a new span
     begins where the drive (``dx``, column 0) reverses (the unload's place, then its
     retract). Raises :class:`~bop_core.errors.BopError` when it reverses too rarely."""
