@@ -217,6 +217,11 @@ class _AnchoredMotion:
         self.rest_line: tuple[int | None, tuple[float, np.ndarray]] | None = None
         # (phase, consecutive steps standing still; -1 while its motion has not begun)
         self.standing: tuple[int | None, int] = (None, -1)
+        # (phase, (y_A, heading_A) kept over the final approach to where it stops)
+        self.approach: tuple[int | None, tuple[float, float]] | None = None
+        # (phase, side of the first-stop range the phase began on: -1 below, +1 above,
+        # 0 once inside or reached)
+        self.first_stop: tuple[int | None, int] = (None, 0)
 
     def wait(self, phase: int | None) -> None:
         """Count one step in which ``phase``'s firing is held back (its motion goes on)."""
@@ -232,8 +237,8 @@ class _AnchoredMotion:
         return self.still[1] if self.still[0] == phase else 0
 
     def decode(self, view: ObservationLayout, reduced: np.ndarray, frames, phase: int | None,
-               finish_advance: float | None = None, hold_at_rest: float | None = None
-               ) -> np.ndarray:
+               finish_advance: float | None = None, hold_at_rest: float | None = None,
+               hold_near_stop: float | None = None) -> np.ndarray:
         """The control reference for the policy output ``reduced`` in phase ``phase``.
 
         ``finish_advance`` (m per control period, ``ExecutorConfig.handover_finish_
@@ -246,8 +251,17 @@ class _AnchoredMotion:
         stands, as far to the side as the one it last sent (a side shift keeps its place)
         and with the frame's own heading (no turning at standstill); only the advance along
         the anchor's x (clipped as decoded) and the other dims act (:meth:`_rest_target`).
+        ``hold_near_stop`` (m, ``ExecutorConfig.hold_line_near_stop``): a line drive that
+        follows the policy's line keeps, from the first step its motion is under way this
+        near where its demonstrations stop, the line (lateral and heading in the anchor
+        frame) of the target it sent last, until it is farther than that again or the
+        phase ends (:meth:`_approach_line`). A layout with ``anchor_stop_range`` keeps
+        the predicted stop line of the phase's first motion within it
+        (:meth:`_first_stop_kept`).
         """
         if view.anchor_stop_line and not view.anchor_x_absolute:
+            if view.anchor_stop_range is not None and view.anchor_stop is None:
+                reduced = self._first_stop_kept(view, reduced, frames, phase)
             if self.stops[0] != phase:
                 self.stops = (phase, deque(maxlen=STOP_MEMORY))
             self.stops[1].append(float(reduced[-1]))
@@ -267,6 +281,11 @@ class _AnchoredMotion:
                 self.hold = (phase, held_line(view, start, frames.ee, frames.anchor,
                                               frames.held))
             hold = self.hold[1]
+        if hold_near_stop is not None and hold is None and view.anchor_line is None and \
+                view.anchor_stop_line and not view.anchor_x_absolute:
+            line = self._approach_line(view, frames, phase, hold_near_stop)
+            if line is not None:
+                view = view.model_copy(update={"anchor_line": line})
         full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
                                     frames.height_anchor, frames.held, hold=hold)
         if hold_at_rest is not None and hold is None and view.anchor_stop_line and \
@@ -280,6 +299,59 @@ class _AnchoredMotion:
                 full[list(view.anchor_pose_dims)] = pose_entries(
                     view, target, frames.ee, frames.anchor, frames.held)
         return full
+
+    def _first_stop_kept(self, view: ObservationLayout, reduced: np.ndarray, frames,
+                         phase: int | None) -> np.ndarray:
+        """``reduced`` with its stop line kept within the phase's ``anchor_stop_range``
+        until the controlled frame first reaches that range from the side the phase began
+        on (:mod:`bop_core.skills.anchored`, "First stop"); unchanged from then on and in
+        a phase that began inside it."""
+        low, high = view.anchor_stop_range
+        here = float(anchored_pose(view, frames.ee, frames.anchor, frames.held)[0])
+        if self.first_stop[0] != phase:
+            self.first_stop = (phase, -1 if here < low else 1 if here > high else 0)
+        side = self.first_stop[1]
+        if side == 0 or (side < 0 and here >= low) or (side > 0 and here <= high):
+            self.first_stop = (phase, 0)
+            return reduced
+        kept = np.array(reduced, dtype=float, copy=True)
+        kept[-1] = min(max(float(kept[-1]), low), high)
+        return kept
+
+    def _demonstrated_stop(self, view: ObservationLayout, phase: int | None) -> float | None:
+        """Where the demonstrations of a line drive stop, in the anchor's x (m): the
+        phase's demonstrated stop (``anchor_stop``), else the far end of its x envelope in
+        the direction its motion began; None when neither is known."""
+        if view.anchor_stop is not None:
+            return view.anchor_stop
+        if view.anchor_x_range is not None and self.heading is not None and \
+                self.heading[0] == phase:
+            return view.anchor_x_range[1] if self.heading[1] > 0 else view.anchor_x_range[0]
+        return None
+
+    def _approach_line(self, view: ObservationLayout, frames, phase: int | None,
+                       reach: float) -> tuple[float, float] | None:
+        """The line ``(y_A, heading_A)`` (m, rad) a line drive keeps over its final
+        approach (``decode``'s ``hold_near_stop``), or None. Taken, once the phase's motion
+        is under way and the controlled frame is within ``reach`` (m) of where the
+        demonstrations stop (:meth:`_demonstrated_stop`), from the target sent last
+        (:func:`~bop_core.skills.anchored.held_line`); kept while it stays within reach.
+        A forklift's insertion stands on its line once the tines are in the pockets; the
+        learned policies asked for 4-7 cm more side shift over the last 10 cm of some
+        insertions, and the tines struck the pallet's blocks (1275-1594 N)."""
+        stop = self._demonstrated_stop(view, phase)
+        here = float(anchored_pose(view, frames.ee, frames.anchor, frames.held)[0])
+        if stop is None or abs(stop - here) > reach:
+            self.approach = None
+            return None
+        if self.approach is not None and self.approach[0] == phase:
+            return self.approach[1]
+        begun = self.standing[0] == phase and self.standing[1] >= 0
+        if not begun or self.last_target is None:
+            return None
+        self.approach = (phase, held_line(view, self.last_target, frames.ee, frames.anchor,
+                                          frames.held))
+        return self.approach[1]
 
     def _rest_target(self, view: ObservationLayout, frames, phase: int | None,
                      reach: float) -> np.ndarray | None:
@@ -303,12 +375,8 @@ class _AnchoredMotion:
         self.rest_line = None
         if self.standing[0] != phase or self.standing[1] <= 0 or self.last_target is None:
             return None
-        if view.anchor_stop is not None:
-            stop = view.anchor_stop
-        elif view.anchor_x_range is not None and self.heading is not None and \
-                self.heading[0] == phase:
-            stop = view.anchor_x_range[1] if self.heading[1] > 0 else view.anchor_x_range[0]
-        else:
+        stop = self._demonstrated_stop(view, phase)
+        if stop is None:
             stop = float(np.median(self.stops[1]))
         if abs(stop - here) > reach:
             return None
@@ -412,6 +480,14 @@ class ExecutorConfig(BaseModel):
     #: the articulated front body, and the tines hit the pallet's centre block while
     #: lifting. None: off
     hold_line_at_rest: float | None = Field(None, gt=0)
+    #: an anchored line drive with a stop line that follows the policy's lateral and
+    #: heading (no demonstrated or held line) keeps, once its motion is under way within
+    #: this distance (m) of where the demonstrations stop (the phase's demonstrated stop,
+    #: else the far end of its x envelope in the direction it moved), the lateral and
+    #: heading, in the anchor frame, of the target it sent last, as long as it stays that
+    #: near: a forklift policy asked for 4-7 cm more side shift over the last 10 cm of
+    #: some insertions and the tines struck the pallet's blocks. None: off
+    hold_line_near_stop: float | None = Field(None, gt=0)
 
 
 class OperatorOutcome(BaseModel):
@@ -934,7 +1010,8 @@ class Executor:
                     frames = scene.frames(view)
                     full = motion.decode(view, reduced, frames, phase,
                                          self.config.handover_finish_advance,
-                                         self.config.hold_line_at_rest)
+                                         self.config.hold_line_at_rest,
+                                         self.config.hold_line_near_stop)
                 sent, clamped = self._clamp(full, view.reference_level)
                 tracked = view.action_anchor is not None and view.reference_level is None
                 moving = tracked and motion.sent(view, sent, frames, phase)

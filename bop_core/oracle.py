@@ -63,11 +63,11 @@ ANCHOR_FIELDS = ("action_anchor", "anchor_pose_dims", "anchor_height_dim", "heig
 OPTIONAL_FIELDS = {"reference_level": None, "anchor_x_absolute": False,
                    "anchor_relative_pose": False, "anchor_stop_line": False,
                    "anchor_hold_pose": False, "anchor_x_range": None, "anchor_line": None,
-                   "anchor_stop": None, "phase_anchors": []}
+                   "anchor_stop": None, "anchor_stop_range": None, "phase_anchors": []}
 #: :class:`PhaseAnchor` fields added later, left out of each phase's entry in the
 #: fingerprint while they hold their default.
 PHASE_OPTIONAL_FIELDS = {"anchor_hold_pose": False, "anchor_x_range": None,
-                         "anchor_line": None, "anchor_stop": None}
+                         "anchor_line": None, "anchor_stop": None, "anchor_stop_range": None}
 
 
 class PhaseAnchor(BaseModel):
@@ -79,8 +79,9 @@ class PhaseAnchor(BaseModel):
     (``anchor_relative_pose``), whether the executor holds them where the previous
     phase left the target (``anchor_hold_pose``), the anchored ``x`` range the
     demonstrations kept the controlled frame in (``anchor_x_range``) and the line its
-    lateral and heading targets steer to (``anchor_line``) and where its line drive
-    stops (``anchor_stop``)."""
+    lateral and heading targets steer to (``anchor_line``), where its line drive
+    stops (``anchor_stop``) and the range of where its first motion stopped
+    (``anchor_stop_range``)."""
 
     model_config = ConfigDict(frozen=True)
     action_anchor: str | None = None
@@ -93,6 +94,7 @@ class PhaseAnchor(BaseModel):
     anchor_x_range: tuple[float, float] | None = None
     anchor_line: tuple[float, float] | None = None
     anchor_stop: float | None = None
+    anchor_stop_range: tuple[float, float] | None = None
 
     @property
     def is_plain(self) -> bool:
@@ -211,6 +213,12 @@ class ObservationLayout(BaseModel):
     #: each, averaged over them; replaces the policy's stop line (with
     #: ``anchor_stop_line``; "Demonstrated line").
     anchor_stop: float | None = None
+    #: ``(low, high)`` (m): where the first motion of the demonstrations' line drive
+    #: ended, in the anchored ``x``, over them (with ``anchor_stop_line``); until the
+    #: controlled frame first reaches this range the executor keeps the policy's stop line
+    #: inside it (a fork insertion does not stop short of the shallowest operator's;
+    #: :mod:`bop_core.skills.anchored`, "First stop").
+    anchor_stop_range: tuple[float, float] | None = None
     #: The platform's reference level the actions are at (``Demonstration.metadata
     #: ["reference_level"]``, e.g. the forklift's ``"navigation"``: a goal for its
     #: navigation module); ``None``: the platform's default control reference.
@@ -285,6 +293,9 @@ class ObservationLayout(BaseModel):
                 self.anchor_hold_pose or self.anchor_relative_pose):
             raise ValueError("anchor_line needs an action anchor, incremental x and "
                              "absolute lateral and heading targets that are not held")
+        if self.anchor_stop_range is not None and not self.anchor_stop_line:
+            raise ValueError("anchor_stop_range bounds the stop line: it needs "
+                             "anchor_stop_line")
         if self.anchor_stop is not None and not self.anchor_stop_line:
             raise ValueError("anchor_stop replaces the stop line: it needs anchor_stop_line")
         if self.anchor_stop_line and self.action_anchor is None:

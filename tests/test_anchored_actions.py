@@ -393,6 +393,13 @@ def test_a_place_phase_on_one_line_per_demonstration_steers_to_their_mean_line()
                        @ near)[0]
     assert got == pytest.approx((stop, -0.01, 0.0), abs=1e-9)
     assert stopped[1].anchor_stop is None  # the retract holds its line, its stop is its own
+    # with stop_range, the retract (no demonstrated stop) gets where its first motion
+    # ended in each demonstration: backed out to 2.5 m before the place, in all three
+    ranged = choose_phase_anchors(lined, [d for d, _ in demos], ranges,
+                                  config.model_copy(update={"stop_range": True}),
+                                  [a for _, a in demos])
+    assert ranged[0].anchor_stop_range is None and stopped[1].anchor_stop_range is None
+    assert ranged[1].anchor_stop_range == pytest.approx((-2.5, -2.5), abs=0.051)
     # a line where a drive changes its line within each demonstration: none
     bending = [_unload(0.2, 0.03, 0.0), _unload(-0.15, -0.04, 0.0)]
     for _, acts in bending:
@@ -531,6 +538,120 @@ def test_a_held_firing_finishes_the_line_drive_to_its_median_stop_line():
     step(unset, -0.6, 0.010, 0.0, None)
     unset.wait(0)
     assert step(unset, -0.4, 0.001, 0.0, None) == pytest.approx(0.001)
+
+
+def test_a_line_drive_keeps_its_line_over_the_final_approach_to_where_it_stops():
+    """``ExecutorConfig.hold_line_near_stop``: a stop-line drive that follows the policy's
+    line keeps, from the first step under way within the reach (15 cm) of where its
+    demonstrations stop (the end of its x envelope in the direction it drives, or its
+    demonstrated stop), the lateral and heading of the target it sent last, whatever the
+    policy asks for then (a side shift with the tines in the pockets); the advance and
+    the plain dim still act. Farther away, backed out beyond the reach, without the
+    setting, or without a known stop, the policy's own line is sent."""
+    from types import SimpleNamespace
+
+    from bop_core.executor import _AnchoredMotion
+
+    base = layout().model_copy(update={"anchor_stop_line": True})
+    enveloped = base.model_copy(update={"anchor_x_range": (-2.0, 0.0)})
+    anchor = planar(5.0, -2.0, 0.4)
+    swing = math.radians(2.0)
+
+    def step(motion, lay, x, advance, lateral, heading=0.0, lift=0.0, reach=0.15):
+        tip = anchor @ planar(x, 0.0, 0.0)
+        frames = SimpleNamespace(ee=tip, anchor=anchor, held=None, height_anchor=None)
+        vec = np.array([advance, lateral, math.cos(heading), math.sin(heading), lift, 0.5])
+        sent = motion.decode(lay, vec, frames, 0, None, None, reach)
+        motion.sent(lay, sent, frames, 0)
+        return sent
+
+    def approach(lay, reach=0.15):
+        motion = _AnchoredMotion()
+        for x in (-0.9, -0.5, -0.2):  # under way, the policy's line 1-2 cm to the side
+            sent = step(motion, lay, x, 0.05, 0.01 if x < -0.3 else 0.02, reach=reach)
+            assert sent[1] == pytest.approx(0.01 if x < -0.3 else 0.02, abs=1e-9)
+        return motion
+
+    motion = approach(enveloped)
+    for x in (-0.12, -0.06, -0.02):  # the policy asks for 4-7 cm more and a turn
+        sent = step(motion, enveloped, x, 0.02, 0.06, heading=swing, lift=0.03)
+        assert sent[1:3] == pytest.approx([0.02, 0.0], abs=1e-9)
+        assert sent[0] == pytest.approx(0.3 * -x if 0.3 * -x < 0.02 else 0.02)
+        assert sent[3] == pytest.approx(0.03)
+    # backed out beyond the reach: the policy's line again
+    sent = step(motion, enveloped, -0.3, -0.05, 0.06, heading=swing)
+    assert sent[1] == pytest.approx(0.06, abs=1e-9) and sent[2] == pytest.approx(swing)
+
+    # a demonstrated stop 30 cm before the envelope's end counts instead
+    stopped = enveloped.model_copy(update={"anchor_stop": -0.3})
+    motion = _AnchoredMotion()
+    step(motion, stopped, -0.9, 0.05, 0.01)
+    sent = step(motion, stopped, -0.4, 0.05, 0.05, heading=swing)
+    assert sent[1:3] == pytest.approx([0.01, 0.0], abs=1e-9)
+
+    for lay, reach in ((enveloped, None), (base, 0.15)):  # off, or no stop known
+        motion = _AnchoredMotion()
+        for x in (-0.9, -0.5, -0.2):
+            step(motion, lay, x, 0.05, 0.02, reach=reach)
+        sent = step(motion, lay, -0.06, 0.02, 0.06, heading=swing, reach=reach)
+        assert sent[1] == pytest.approx(0.06, abs=1e-9) and sent[2] == pytest.approx(swing)
+
+
+def test_the_first_stop_range_is_where_each_demonstrations_first_motion_ended():
+    """``first_stop_range``: the stop label at each demonstration's first moving step
+    (advance >= 2 mm either way), min and max over them; one that never moves adds
+    nothing."""
+    from bop_core.skills.anchored import first_stop_range
+
+    def rows(advances, stops):
+        return np.column_stack([advances, np.zeros((len(advances), 4)), stops])
+
+    insert_then_back = rows([0.001, 0.03, 0.02, 0.0, -0.03], [0.0, 1.10, 1.10, 1.12, -1.0])
+    deeper = rows([0.02, 0.02, -0.02], [1.13, 1.13, -0.8])
+    standing = rows([0.0, 0.001], [0.5, 0.5])
+    assert first_stop_range([insert_then_back, deeper, standing]) == (1.10, 1.13)
+    backing = rows([-0.004, -0.01], [-0.9, -0.9])
+    assert first_stop_range([backing, deeper]) == (-0.9, 1.13)
+    assert first_stop_range([standing]) is None
+
+
+def test_the_first_motion_does_not_stop_short_of_the_demonstrated_first_stops():
+    """``anchor_stop_range`` (1.07-1.13 m): until the controlled frame first reaches the
+    range, a stop line predicted short of it (0.8 m: a learned insertion halted 16 cm
+    short of every operator's) or beyond it is kept inside, so the drive goes on with
+    the policy's advance (cut at the plain line, no envelope here); once there, the
+    policy's own stop line drives (the back-out after a lift). A phase that starts inside
+    the range keeps none; one that starts beyond it is kept inside it coming back."""
+    from types import SimpleNamespace
+
+    from bop_core.executor import _AnchoredMotion
+
+    lay = layout().model_copy(update={"anchor_stop_line": True,
+                                      "anchor_stop_range": (1.07, 1.13)})
+    anchor = planar(5.0, -2.0, 0.4)
+
+    def step(motion, x, advance, stop, lay_=lay):
+        tip = anchor @ planar(x, 0.0, 0.0)
+        frames = SimpleNamespace(ee=tip, anchor=anchor, held=None, height_anchor=None)
+        vec = np.array([advance, 0.0, 1.0, 0.0, 0.0, stop])
+        sent = motion.decode(lay_, vec, frames, 0)
+        motion.sent(lay_, sent, frames, 0)
+        return sent[0]
+
+    motion = _AnchoredMotion()
+    assert step(motion, -2.0, 0.05, 0.8) == pytest.approx(0.05)
+    assert step(motion, 0.97, 0.02, 0.8) == pytest.approx(0.02)  # not held at 0.8
+    assert step(motion, 1.05, 0.1, 1.8) == pytest.approx(0.08)  # nor past 1.13
+    # ... reached: the policy's stop line from now on, also a back-out to -1.0
+    assert step(motion, 1.12, -0.03, -1.0) == pytest.approx(-0.03)
+    assert step(motion, 1.12, 0.02, 1.12) == pytest.approx(0.0, abs=1e-9)
+
+    plain = lay.model_copy(update={"anchor_stop_range": None})
+    assert step(_AnchoredMotion(), 0.97, 0.02, 0.8, plain) == pytest.approx(0.0, abs=1e-9)
+    inside = _AnchoredMotion()  # began inside the range: nothing kept
+    assert step(inside, 1.10, -0.02, -1.0) == pytest.approx(-0.02)
+    above = _AnchoredMotion()  # came from beyond it: not backed out past 1.07
+    assert step(above, 1.5, -0.5, 0.2) == pytest.approx(-0.43)
 
 
 def test_a_line_drive_at_rest_holds_its_line_while_the_other_dims_act():

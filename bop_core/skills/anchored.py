@@ -115,6 +115,17 @@ takes a deceleration of ``fraction / period`` times the speed (0.8 m/s^2 at 0.26
 the forklift's 0.3 and 0.1 s, within its 1 m/s^2). Stop lines keep the plain cut: a stop
 line is where the demonstrations stop, reached at their own pace; the envelope's end is
 the deepest any of them went, a limit not to be reached at speed.
+
+First stop (``AnchoredActions.stop_range``, ``anchor_stop_range``, :func:`first_stop_range`).
+Where a phase's first motion ends (a fork insertion's depth) lies within a few
+centimetres over the demonstrations (1.07-1.13 m at 10 forklift demonstrations), while the
+network's stop line still spreads (0.4-1.8 m over one insertion): learned loads stopped
+13-16 cm short of the shallowest demonstration, lifted the pallet on the tines' front
+part, and the unload, which had never seen the pallet that far forward on the forks,
+never set it down. Until the controlled frame first reaches the range of the
+demonstrations' first stops, the executor keeps the stop line within it; from then on
+the policy's own stop line drives (the back-out after a lift). A phase with a
+demonstrated stop (``anchor_stop``) has no need of it.
 """
 
 from __future__ import annotations
@@ -174,7 +185,9 @@ class AnchoredActions(BaseModel):
     anchored ``x`` within the range of the demonstrations ("Envelope"). ``mean_line``:
     with ``per_phase``, a phase that holds no earlier line but settles its lateral and
     heading targets on one line in every demonstration steers to their mean over the
-    demonstrations ("Demonstrated line").
+    demonstrations ("Demonstrated line"). ``stop_range``: with ``per_phase`` and
+    ``stop_line``, a phase without a demonstrated stop keeps the stop line of its first
+    motion within the range of the demonstrations' ("First stop").
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -192,6 +205,7 @@ class AnchoredActions(BaseModel):
     hold_pose: bool = False
     mean_line: bool = False
     x_envelope: bool = False
+    stop_range: bool = False
 
 
 def planar_poses(stack: np.ndarray) -> np.ndarray:
@@ -576,6 +590,20 @@ def x_range(layout, parts: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]]
     return float(xs.min() - X_RANGE_MARGIN), float(xs.max() + X_RANGE_MARGIN)
 
 
+def first_stop_range(rows: Sequence[np.ndarray]) -> tuple[float, float] | None:
+    """``(low, high)`` (m): over one phase's demonstration targets ``rows`` (each
+    ``(T, k)`` from :func:`policy_targets` of a layout with the stop line: the advance
+    first, the stop label last), the range of the anchored ``x`` where each
+    demonstration's first motion ended, the stop label at its first step that advances
+    at least :data:`STILL_ADVANCE` either way ("First stop"); ``None`` when none moves."""
+    stops = []
+    for r in rows:
+        moving = np.nonzero(np.abs(r[:, 0]) >= STILL_ADVANCE)[0]
+        if len(moving):
+            stops.append(float(r[moving[0], -1]))
+    return (min(stops), max(stops)) if stops else None
+
+
 def _phase_targets(layout, parts, actions) -> list[np.ndarray]:
     """``policy_targets`` of each non-empty phase sample of ``parts`` (with its control
     references ``actions``)."""
@@ -701,6 +729,9 @@ def choose_phase_anchors(layout, demos: Sequence[tuple[np.ndarray, Mapping[str, 
                 if view.anchor_stop_line and _steady(settled, _stop_column):
                     stop = float(np.mean([np.median(r[:, -1]) for r in settled]))
                     phase = phase.model_copy(update={"anchor_stop": stop})
+            if config.stop_range and view.anchor_stop_line and j not in goal_phases and \
+                    phase.anchor_stop is None and not phase.anchor_x_absolute:
+                phase = phase.model_copy(update={"anchor_stop_range": first_stop_range(rows)})
         if config.x_envelope:
             view = layout.model_copy(update={**phase.model_dump(), "phase_anchors": ()})
             phase = phase.model_copy(update={"anchor_x_range": x_range(view, parts)})

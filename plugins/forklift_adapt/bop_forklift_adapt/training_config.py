@@ -175,7 +175,7 @@ def forklift_training_config(seed: int = 0, *, small: bool = False, **overrides:
                                          height_dim=REFERENCE_HEIGHT_DIM,
                                          goal_levels=(NAVIGATION_LEVEL,), per_phase=True,
                                          stop_line=True, hold_pose=True, x_envelope=True,
-                                         mean_line=True))
+                                         mean_line=True, stop_range=True))
     if small:
         tiny = TrainingConfig.small(seed=seed)
         common.update(diffusion={**tiny.diffusion, **robust, **chunks},
