@@ -304,14 +304,17 @@ class _AnchoredMotion:
                          phase: int | None) -> np.ndarray:
         """``reduced`` with its stop line kept within the phase's ``anchor_stop_range``
         until the controlled frame first reaches that range from the side the phase began
-        on (:mod:`bop_core.skills.anchored`, "First stop"); unchanged from then on and in
-        a phase that began inside it."""
+        on (:mod:`bop_core.skills.anchored`, "First stop"); unchanged from then on, in a
+        phase that began inside it, and once the policy advances away from the range (a
+        retract that begins a centimetre short of where its demonstrations crept forward
+        to backs out at once instead of standing still)."""
         low, high = view.anchor_stop_range
         here = float(anchored_pose(view, frames.ee, frames.anchor, frames.held)[0])
         if self.first_stop[0] != phase:
             self.first_stop = (phase, -1 if here < low else 1 if here > high else 0)
         side = self.first_stop[1]
-        if side == 0 or (side < 0 and here >= low) or (side > 0 and here <= high):
+        away = side * float(reduced[0]) >= STILL_ADVANCE
+        if side == 0 or away or (side < 0 and here >= low) or (side > 0 and here <= high):
             self.first_stop = (phase, 0)
             return reduced
         kept = np.array(reduced, dtype=float, copy=True)

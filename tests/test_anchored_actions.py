@@ -598,19 +598,21 @@ def test_a_line_drive_keeps_its_line_over_the_final_approach_to_where_it_stops()
 
 
 def test_the_first_stop_range_is_where_each_demonstrations_first_motion_ended():
-    """``first_stop_range``: the stop label at each demonstration's first moving step
-    (advance >= 2 mm either way), min and max over them; one that never moves adds
-    nothing."""
+    """``first_stop_range``: each demonstration's farthest stop label in the direction
+    of its first moving step (advance >= 2 mm), min and max over them; a pause and a
+    short move back on the way (an operator backing off the pallet's face before driving
+    in) do not end the motion; one that never moves adds nothing."""
     from bop_core.skills.anchored import first_stop_range
 
     def rows(advances, stops):
         return np.column_stack([advances, np.zeros((len(advances), 4)), stops])
 
-    insert_then_back = rows([0.001, 0.03, 0.02, 0.0, -0.03], [0.0, 1.10, 1.10, 1.12, -1.0])
+    paused = rows([0.001, 0.03, 0.0, -0.01, 0.02, 0.0, -0.03],
+                  [0.0, -0.06, -0.06, -0.08, 1.10, 1.10, -1.0])
     deeper = rows([0.02, 0.02, -0.02], [1.13, 1.13, -0.8])
     standing = rows([0.0, 0.001], [0.5, 0.5])
-    assert first_stop_range([insert_then_back, deeper, standing]) == (1.10, 1.13)
-    backing = rows([-0.004, -0.01], [-0.9, -0.9])
+    assert first_stop_range([paused, deeper, standing]) == (1.10, 1.13)
+    backing = rows([-0.004, -0.01], [-0.9, -0.9])  # backwards first: its least stop
     assert first_stop_range([backing, deeper]) == (-0.9, 1.13)
     assert first_stop_range([standing]) is None
 
@@ -621,7 +623,8 @@ def test_the_first_motion_does_not_stop_short_of_the_demonstrated_first_stops():
     short of every operator's) or beyond it is kept inside, so the drive goes on with
     the policy's advance (cut at the plain line, no envelope here); once there, the
     policy's own stop line drives (the back-out after a lift). A phase that starts inside
-    the range keeps none; one that starts beyond it is kept inside it coming back."""
+    the range keeps none; one that starts beyond it is kept inside it coming back; one
+    whose policy advances away from the range is released."""
     from types import SimpleNamespace
 
     from bop_core.executor import _AnchoredMotion
@@ -652,6 +655,11 @@ def test_the_first_motion_does_not_stop_short_of_the_demonstrated_first_stops():
     assert step(inside, 1.10, -0.02, -1.0) == pytest.approx(-0.02)
     above = _AnchoredMotion()  # came from beyond it: not backed out past 1.07
     assert step(above, 1.5, -0.5, 0.2) == pytest.approx(-0.43)
+    # a policy that advances away from the range (backs out 2 cm before reaching it)
+    # drives its own way from then on, even when it turns back
+    away = _AnchoredMotion()
+    assert step(away, 1.05, -0.02, -1.0) == pytest.approx(-0.02)
+    assert step(away, 1.03, 0.02, 0.8) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_a_line_drive_at_rest_holds_its_line_while_the_other_dims_act():

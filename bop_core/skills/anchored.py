@@ -117,15 +117,17 @@ line is where the demonstrations stop, reached at their own pace; the envelope's
 the deepest any of them went, a limit not to be reached at speed.
 
 First stop (``AnchoredActions.stop_range``, ``anchor_stop_range``, :func:`first_stop_range`).
-Where a phase's first motion ends (a fork insertion's depth) lies within a few
-centimetres over the demonstrations (1.07-1.13 m at 10 forklift demonstrations), while the
-network's stop line still spreads (0.4-1.8 m over one insertion): learned loads stopped
-13-16 cm short of the shallowest demonstration, lifted the pallet on the tines' front
-part, and the unload, which had never seen the pallet that far forward on the forks,
-never set it down. Until the controlled frame first reaches the range of the
-demonstrations' first stops, the executor keeps the stop line within it; from then on
-the policy's own stop line drives (the back-out after a lift). A phase with a
-demonstrated stop (``anchor_stop``) has no need of it.
+How far a phase's motion goes in its first direction (a fork insertion's depth, however
+the operator paused or realigned on the way) lies within a few centimetres over the
+demonstrations
+(1.07-1.13 m at 10 forklift demonstrations), while the network's stop line still spreads
+(0.4-1.8 m over one insertion): learned loads stopped 13-16 cm short of the shallowest
+demonstration, lifted the pallet on the tines' front part, and the unload, which had
+never seen the pallet that far forward on the forks, never set it down. Until the
+controlled frame first reaches the range of the demonstrations' first stops, the
+executor keeps the stop line within it; from then on the policy's own stop line drives
+(the back-out after a lift). A phase with a demonstrated stop (``anchor_stop``) has no
+need of it.
 """
 
 from __future__ import annotations
@@ -593,14 +595,17 @@ def x_range(layout, parts: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]]
 def first_stop_range(rows: Sequence[np.ndarray]) -> tuple[float, float] | None:
     """``(low, high)`` (m): over one phase's demonstration targets ``rows`` (each
     ``(T, k)`` from :func:`policy_targets` of a layout with the stop line: the advance
-    first, the stop label last), the range of the anchored ``x`` where each
-    demonstration's first motion ended, the stop label at its first step that advances
-    at least :data:`STILL_ADVANCE` either way ("First stop"); ``None`` when none moves."""
+    first, the stop label last), the range of how far each demonstration's motion went in
+    its first direction (that of its first step advancing at least
+    :data:`STILL_ADVANCE`): its farthest stop label that way. A pause, or a short move
+    back to realign (an operator backing off the pallet's face before driving in), does
+    not end the motion ("First stop"); ``None`` when none moves."""
     stops = []
     for r in rows:
         moving = np.nonzero(np.abs(r[:, 0]) >= STILL_ADVANCE)[0]
         if len(moving):
-            stops.append(float(r[moving[0], -1]))
+            sign = math.copysign(1.0, r[moving[0], 0])
+            stops.append(sign * float(np.max(sign * r[:, -1])))
     return (min(stops), max(stops)) if stops else None
 
 

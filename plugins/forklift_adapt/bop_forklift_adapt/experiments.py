@@ -116,13 +116,17 @@ HANDOVER_FINISH_ADVANCE = BaseControlGains().v_min * SimulatorConfig().control_p
 
 #: How near (m) where the demonstrations stop (the load's deepest insertion, the unload's
 #: mean set-down) a line drive at standstill keeps its side shift and heading
-#: (``ExecutorConfig.hold_line_at_rest``), and a line drive under way its line
-#: (``hold_line_near_stop``): learned insertions came to rest 1-11 cm short of the
-#: deepest demonstration, and the tines struck the centre block when the policy then asked
-#: for a degree of heading (the articulated front body swings) or a few centimetres of
-#: side shift while lifting; on the 10-demonstration run the policy asked for 4-7 cm more
-#: side shift over the last 10 cm of two insertions (1275-1594 N before the lift).
+#: (``ExecutorConfig.hold_line_at_rest``): learned insertions came to rest 1-11 cm short
+#: of the deepest demonstration, and the tines struck the centre block when the policy
+#: then asked for a degree of heading (the articulated front body swings) or a few
+#: centimetres of side shift while lifting.
 HOLD_LINE_REACH = 0.15
+#: How near (m) where the demonstrations stop a line drive under way keeps its line
+#: (``ExecutorConfig.hold_line_near_stop``): the tines are in the pockets over the last
+#: 1.13 m of an insertion, where every operator kept its line to 1-2 cm; on the
+#: 10-demonstration run the policy asked for 3-7 cm more side shift 5-20 cm before the
+#: stop in three of 50 loads (1275-1594 N).
+APPROACH_LINE_REACH = 0.5
 
 
 def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
@@ -137,7 +141,7 @@ def executor_config(step_limit: int, **overrides) -> ExecutorConfig:
                              "handover_wait_steps": HANDOVER_WAIT_STEPS,
                              "handover_finish_advance": HANDOVER_FINISH_ADVANCE,
                              "hold_line_at_rest": HOLD_LINE_REACH,
-                             "hold_line_near_stop": HOLD_LINE_REACH, **overrides})
+                             "hold_line_near_stop": APPROACH_LINE_REACH, **overrides})
 
 
 def _executor(platform, learned: LearnedForklift, skills, step_limit: int) -> Executor:

@@ -73,6 +73,17 @@ what ``bop demo forklift`` and the benchmarks use. Why each setting (measured on
   was predicted up to 1.35 m deep near the end of the insertion. 20 trials on one run:
   75 % / 80 % strong / soft without it, 75 % / 95 % with 1 cm of margin, 95 % / 95 %
   without margin;
+- **first stop** (``AnchoredActions.stop_range``): until the fork tip first reaches the
+  range of the demonstrations' insertion depths (1.07-1.13 m at 10 demonstrations) the
+  load's stop line is kept inside it. The network's stop line spread 0.4-1.8 m over one
+  insertion; three of 50 loads at 10 demonstrations stopped at 0.95-0.97 m, lifted the
+  pallet on the tines' front part, and the unload never set it down. With the
+  executor's approach line (``ExecutorConfig.hold_line_near_stop`` at
+  ``experiments.APPROACH_LINE_REACH``: no side shift over the last 50 cm of an
+  insertion, where three other loads asked for 3-7 cm more and struck the pallet's
+  blocks), the same 10-demonstration skills (50 cycles, 20 long-horizon tasks) went
+  from 88 % strong and 16/20 to 98 % and 19/20 (94 % and 18/20 with the line alone, held
+  over 15 cm);
 - **stop line** (``AnchoredActions.stop_line``): the policy also predicts where the line
   drive under way ends and never advances past it. The network's advance did not slow
   down at the insertion depth (it predicted 2 cm per period at the stop on its own
