@@ -18,7 +18,8 @@ soft success, the ratio to the baseline's strong rate, learning and evaluation s
 and the learned load and unload alone (navigate executed by the navigation module towards
 the demonstrated goal, ``evaluate_cycle(..., navigation="module")``);
 with ``--long-horizon K`` also the two-pallet, two-zone task (operators, plan seconds,
-successes of K). Then one line per trial that lost strong success, with its reason. Run
+successes of K; an n whose training snapshots do not show the task's start or goal says
+so instead). Then one line per trial that lost strong success, with its reason. Run
 directories stay under ``--out`` (reset-pose plots: ``<out>/n<k>/reset_poses.png``).
 ``--reuse`` evaluates the skills a finished earlier run left in ``<out>/n<k>`` instead
 of learning again (an executor change needs no retraining; the learn column then says
@@ -89,12 +90,16 @@ def main(argv: list[str] | None = None) -> int:
                          title=f"n = {n}")
         long = None
         if args.long_horizon:
-            long = run_long_horizon(learned, args.long_horizon, args.seed,
-                                    step_limit=config.operator_step_limit)
+            try:
+                long = run_long_horizon(learned, args.long_horizon, args.seed,
+                                        step_limit=config.operator_step_limit)
+            except BopError as exc:  # e.g. no snapshot of the task's goal at n = 1
+                long = str(exc)
         rows.append((n, summary, learn_s, eval_s, long, moduled))
         print(f"  [n={n}] strong {summary.strong_rate:.0%} soft {summary.soft_rate:.0%}"
-              + ("" if long is None else f", long horizon {sum(long.successes)}/"
-                 f"{len(long.successes)}"), file=sys.stderr, flush=True)
+              + ("" if long is None or isinstance(long, str) else
+                 f", long horizon {sum(long.successes)}/{len(long.successes)}"),
+              file=sys.stderr, flush=True)
     if not rows:
         print("no n learned a domain: " + "; ".join(f"n={n}: {r[:200]}" for n, r in failed))
         return 1
@@ -107,9 +112,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{'eval s':>7}  long horizon | load/unload with module navigate: strong soft")
     for n, summary, learn_s, eval_s, long, moduled in rows:
         ratio = summary.strong_rate / baseline.strong_rate if baseline.strong_rate else 0.0
-        horizon = "-" if long is None else (f"{len(long.plan)} operators, plan "
-                                            f"{long.plan_s:.2f} s, {sum(long.successes)}/"
-                                            f"{len(long.successes)}")
+        if long is None:
+            horizon = "-"
+        elif isinstance(long, str):
+            horizon = "not run (see below)"
+        else:
+            horizon = (f"{len(long.plan)} operators, plan {long.plan_s:.2f} s, "
+                       f"{sum(long.successes)}/{len(long.successes)}")
         learned_in = "reused" if learn_s is None else f"{learn_s:.0f}"
         print(f"{n:>11} {summary.strong_rate:>7.0%} {summary.soft_rate:>6.0%} {ratio:>9.2f} "
               f"{learned_in:>8} {eval_s:>7.0f}  {horizon} | "
@@ -119,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{1.0:>9.2f} {'-':>8} {base_s:>7.0f}")
     for n, reason in failed:
         print(f"{n:>11} learning failed: {reason[:200]}")
+    for n, _, _, _, long, _ in rows:
+        if isinstance(long, str):
+            print(f"{n:>11} long horizon not run: {long[:300]}")
     for n, summary, *_ in rows:
         print_losses(f"n = {n}", summary)
     print_losses("classical", baseline)
