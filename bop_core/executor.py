@@ -340,7 +340,7 @@ class _AnchoredMotion:
         demonstrations stop (:meth:`_demonstrated_stop`), from the target sent last
         (:func:`~bop_core.skills.anchored.held_line`); kept while it stays within reach.
         A forklift's insertion stands on its line once the tines are in the pockets; the
-        learned policies asked for 4-7 cm more side shift over the last 10 cm of some
+        learned policies asked for 3-7 cm more side shift 5-20 cm before the end of some
         insertions, and the tines struck the pallet's blocks (1275-1594 N)."""
         stop = self._demonstrated_stop(view, phase)
         here = float(anchored_pose(view, frames.ee, frames.anchor, frames.held)[0])
@@ -488,7 +488,7 @@ class ExecutorConfig(BaseModel):
     #: this distance (m) of where the demonstrations stop (the phase's demonstrated stop,
     #: else the far end of its x envelope in the direction it moved), the lateral and
     #: heading, in the anchor frame, of the target it sent last, as long as it stays that
-    #: near: a forklift policy asked for 4-7 cm more side shift over the last 10 cm of
+    #: near: a forklift policy asked for 3-7 cm more side shift 5-20 cm before the end of
     #: some insertions and the tines struck the pallet's blocks. None: off
     hold_line_near_stop: float | None = Field(None, gt=0)
 

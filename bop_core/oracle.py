@@ -80,8 +80,8 @@ class PhaseAnchor(BaseModel):
     phase left the target (``anchor_hold_pose``), the anchored ``x`` range the
     demonstrations kept the controlled frame in (``anchor_x_range``) and the line its
     lateral and heading targets steer to (``anchor_line``), where its line drive
-    stops (``anchor_stop``) and the range of where its first motion stopped
-    (``anchor_stop_range``)."""
+    stops (``anchor_stop``) and the range of how far its demonstrations went in their
+    first direction (``anchor_stop_range``)."""
 
     model_config = ConfigDict(frozen=True)
     action_anchor: str | None = None
@@ -213,8 +213,8 @@ class ObservationLayout(BaseModel):
     #: each, averaged over them; replaces the policy's stop line (with
     #: ``anchor_stop_line``; "Demonstrated line").
     anchor_stop: float | None = None
-    #: ``(low, high)`` (m): where the first motion of the demonstrations' line drive
-    #: ended, in the anchored ``x``, over them (with ``anchor_stop_line``); until the
+    #: ``(low, high)`` (m): how far, in the anchored ``x``, each demonstration's line
+    #: drive went in its first direction, over them (with ``anchor_stop_line``); until the
     #: controlled frame first reaches this range the executor keeps the policy's stop line
     #: inside it (a fork insertion does not stop short of the shallowest operator's;
     #: :mod:`bop_core.skills.anchored`, "First stop").

@@ -597,7 +597,7 @@ def test_a_line_drive_keeps_its_line_over_the_final_approach_to_where_it_stops()
         assert sent[1] == pytest.approx(0.06, abs=1e-9) and sent[2] == pytest.approx(swing)
 
 
-def test_the_first_stop_range_is_where_each_demonstrations_first_motion_ended():
+def test_the_first_stop_range_is_how_far_each_demonstration_went_in_its_first_direction():
     """``first_stop_range``: each demonstration's farthest stop label in the direction
     of its first moving step (advance >= 2 mm), min and max over them; a pause and a
     short move back on the way (an operator backing off the pallet's face before driving

@@ -119,15 +119,14 @@ the deepest any of them went, a limit not to be reached at speed.
 First stop (``AnchoredActions.stop_range``, ``anchor_stop_range``, :func:`first_stop_range`).
 How far a phase's motion goes in its first direction (a fork insertion's depth, however
 the operator paused or realigned on the way) lies within a few centimetres over the
-demonstrations
-(1.07-1.13 m at 10 forklift demonstrations), while the network's stop line still spreads
-(0.4-1.8 m over one insertion): learned loads stopped 13-16 cm short of the shallowest
-demonstration, lifted the pallet on the tines' front part, and the unload, which had
-never seen the pallet that far forward on the forks, never set it down. Until the
-controlled frame first reaches the range of the demonstrations' first stops, the
-executor keeps the stop line within it; from then on the policy's own stop line drives
-(the back-out after a lift). A phase with a demonstrated stop (``anchor_stop``) has no
-need of it.
+demonstrations (1.07-1.13 m at 10 forklift demonstrations), while the network's stop
+line still spreads (0.4-1.8 m over one insertion): learned loads stopped 13-16 cm short
+of the shallowest demonstration, lifted the pallet on the tines' front part, and the
+unload, which had never seen the pallet that far forward on the forks, never set it
+down. Until the controlled frame first reaches the range of the demonstrations' first
+stops, the executor keeps the stop line within it; from then on, and once the policy
+advances away from the range, the policy's own stop line drives (the back-out after a
+lift). A phase with a demonstrated stop (``anchor_stop``) has no need of it.
 """
 
 from __future__ import annotations
@@ -188,8 +187,9 @@ class AnchoredActions(BaseModel):
     with ``per_phase``, a phase that holds no earlier line but settles its lateral and
     heading targets on one line in every demonstration steers to their mean over the
     demonstrations ("Demonstrated line"). ``stop_range``: with ``per_phase`` and
-    ``stop_line``, a phase without a demonstrated stop keeps the stop line of its first
-    motion within the range of the demonstrations' ("First stop").
+    ``stop_line``, a phase without a demonstrated stop keeps its stop line within the
+    range of how far the demonstrations went in their first direction until it gets
+    there ("First stop").
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
