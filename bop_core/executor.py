@@ -259,7 +259,9 @@ class _AnchoredMotion:
         the predicted stop line of the phase's first motion within it
         (:meth:`_first_stop_kept`).
         """
-        if view.anchor_stop_line and not view.anchor_x_absolute:
+        # an incremental drive along the anchor's x with a stop line (not a goal)
+        line_drive = view.anchor_stop_line and not view.anchor_x_absolute
+        if line_drive:
             if view.anchor_stop_range is not None and view.anchor_stop is None:
                 reduced = self._first_stop_kept(view, reduced, frames, phase)
             if self.stops[0] != phase:
@@ -282,14 +284,13 @@ class _AnchoredMotion:
                                               frames.held))
             hold = self.hold[1]
         if hold_near_stop is not None and hold is None and view.anchor_line is None and \
-                view.anchor_stop_line and not view.anchor_x_absolute:
+                line_drive:
             line = self._approach_line(view, frames, phase, hold_near_stop)
             if line is not None:
                 view = view.model_copy(update={"anchor_line": line})
         full = decode_policy_action(view, reduced, frames.ee, frames.anchor,
                                     frames.height_anchor, frames.held, hold=hold)
-        if hold_at_rest is not None and hold is None and view.anchor_stop_line and \
-                not view.anchor_x_absolute:
+        if hold_at_rest is not None and hold is None and line_drive:
             rest = self._rest_target(view, frames, phase, hold_at_rest)
             if rest is not None:
                 # the policy's advance along the anchor's x (clipped as decoded) only
