@@ -9,7 +9,7 @@ actions named after their skill label (lower-case PDDL identifiers).
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -136,8 +136,20 @@ def _args(x: int, y: int, names: Sequence[str]) -> tuple[str, ...]:
     return tuple(names[v - 1] for v in (x, y) if v > 0)
 
 
-def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> DecodedModel:
-    """Turn the shown atoms of a model into a Domain and node valuations."""
+def predicate_slots(domain: Domain) -> dict[str, int]:
+    """The predicate slot (1-based) of each of ``domain``'s predicates in a fixed-model
+    solve: slots in order of arity (stable), as ``strips.lp`` wants arities non-decreasing
+    over slots (a hand-written domain may list a unary predicate after a binary one)."""
+    ordered = sorted(domain.predicates, key=lambda p: p.arity)
+    return {p.name: k for k, p in enumerate(ordered, start=1)}
+
+
+def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str,
+                 predicate_names: Mapping[int, str] | None = None) -> DecodedModel:
+    """Turn the shown atoms of a model into a Domain and node valuations.
+
+    Predicates are named ``p<slot>`` unless ``predicate_names`` (slot -> name, e.g. from
+    :func:`predicate_slots` of a pinned domain) names them."""
     arity: dict[int, int] = {}
     aarity: dict[int, int] = {}
     schema: dict[str, dict[int, list[tuple[int, int, int]]]] = {"pre": {}, "add": {}, "del": {}}
@@ -168,7 +180,7 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> 
         elif s.name == "emap":
             emaps.append((a[0], a[1], a[3], a[2],
                           tuple(t.number for t in s.arguments[4].arguments)))
-    pred_name = {p: f"p{p}" for p in sorted(arity)}
+    pred_name = {p: (predicate_names or {}).get(p, f"p{p}") for p in sorted(arity)}
     predicates = tuple(Predicate(name=pred_name[p], arity=arity[p]) for p in sorted(arity))
     actions = []
     for lab_id, label in enumerate(labels, start=1):
@@ -202,9 +214,9 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str) -> 
 
 def fixed_model_facts(domain: Domain, labels: Sequence[str]) -> list[str]:
     """Facts that pin ``domain`` (as decoded by :func:`decode_model`) for a new solve."""
-    slot = {p.name: k for k, p in enumerate(domain.predicates, start=1)}
-    facts = [f"fpred({k}). fparity({k},{p.arity})." for p, k in
-             ((p, slot[p.name]) for p in domain.predicates)]
+    slot = predicate_slots(domain)
+    facts = [f"fpred({slot[p.name]}). fparity({slot[p.name]},{p.arity})."
+             for p in domain.predicates]
     for lab_id, label in enumerate(labels, start=1):
         action = domain.action(pddl_identifier(label))
         index = {p: k for k, p in enumerate(action.parameters, start=1)}

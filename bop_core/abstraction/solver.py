@@ -57,6 +57,7 @@ from bop_core.abstraction.asp_program import (
     fixed_model_facts,
     graph_facts,
     pddl_identifier,
+    predicate_slots,
 )
 from bop_core.abstraction.cegar import CegarProgram
 from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram, run_clingo
@@ -1103,6 +1104,7 @@ class ASPAbstractionSolver:
         ctl.add("base", [], "\n".join(programs))
         ctl.ground([("base", [])])
         objects = [f"o{k}" for k in range(1, n + 1)]
+        names = {k: name for name, k in predicate_slots(domain).items()}
         for attempt in range(max_candidates):
             if deadline is not None and time.perf_counter() > deadline:
                 return None, "timeout"
@@ -1117,7 +1119,7 @@ class ASPAbstractionSolver:
             result = ctl.solve(on_model=on_model)
             if not result.satisfiable:
                 return None, "unsat"
-            decoded = decode_model(root, labels, domain.name)
+            decoded = decode_model(root, labels, domain.name, predicate_names=names)
             s0 = decoded.node_states.get(1, {}).get(0, frozenset())
             # a wrong root valuation may reach a huge state space: stop past the graph's size
             verdict = verify_abstraction(graph, domain, objects, {0: s0},
