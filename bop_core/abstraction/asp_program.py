@@ -213,7 +213,8 @@ def decode_model(symbols: Iterable, labels: Sequence[str], domain_name: str,
 
 
 def fixed_model_facts(domain: Domain, labels: Sequence[str]) -> list[str]:
-    """Facts that pin ``domain`` (as decoded by :func:`decode_model`) for a new solve."""
+    """Facts that pin ``domain`` (learned or hand-written; predicate slots from
+    :func:`predicate_slots`) for a new solve."""
     slot = predicate_slots(domain)
     facts = [f"fpred({slot[p.name]}). fparity({slot[p.name]},{p.arity})."
              for p in domain.predicates]

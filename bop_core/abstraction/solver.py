@@ -625,13 +625,15 @@ class ASPAbstractionSolver:
             ps = [min(max_p, n + 1)] if hinted else range(1, max_p + 1)
             for p in ps:
                 # an action with more parameters than there are objects repeats an object
-                # in every grounding: such tiers are left out. This loses models in which
-                # one object plays several roles: gripper3ops_2x0 has one with 2 objects
-                # (each a room, a ball and a gripper), 4 predicates and PICK/DROP of 3
-                # parameters (10 s with those bounds pinned, label_arities 3,2,3). Letting
-                # such tiers in was tried: forklift then learns a 2-predicate model with
+                # in every grounding: unless the action arity bound is given, such tiers
+                # are left out. This loses models in which one object plays several roles:
+                # gripper3ops_2x0 has one with 2 objects (each a room, a ball and a
+                # gripper), 4 predicates and PICK/DROP of 3 parameters (`bop abstract
+                # --objects 2 --max-predicates 4 --max-action-arity 3`). Letting such tiers
+                # in by default was tried: forklift then learns a 2-predicate model with
                 # 3-parameter actions and blocks3ops/blocks4ops miss 120 s.
-                for k in range(min(1, max_k), min(max_k, max(n, 1)) + 1):
+                top_k = max_k if bounds.max_action_arity is not None else min(max_k, max(n, 1))
+                for k in range(min(1, max_k), top_k + 1):
                     vectors: list[tuple[int, ...]] = [()]
                     if split and k >= self.split_from_arity:
                         vectors += [tuple(k if i in keep else k - 1 for i in range(len(labels)))
