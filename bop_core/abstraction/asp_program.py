@@ -2,7 +2,8 @@
 
 Graph ``i`` of a solve is instance ``i + 1``; its labels are numbered by their position in
 the solve's label list (1-based); predicates are slots ``1..P``; objects ``1..n``.
-Decoded names: predicates ``p1..pk``, objects ``o1..on``, parameters ``?x1..?xk``, and
+Decoded names: predicates ``p1..pk`` (or a pinned domain's own, see
+:func:`predicate_slots`), objects ``o1..on``, parameters ``?x1..?xk``, and
 actions named after their skill label (lower-case PDDL identifiers).
 """
 

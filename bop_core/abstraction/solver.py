@@ -625,12 +625,13 @@ class ASPAbstractionSolver:
             ps = [min(max_p, n + 1)] if hinted else range(1, max_p + 1)
             for p in ps:
                 # an action with more parameters than there are objects repeats an object
-                # in every grounding: unless the action arity bound is given, such tiers
-                # are left out. This loses models in which one object plays several roles:
-                # gripper3ops_2x0 has one with 2 objects (each a room, a ball and a
-                # gripper), 4 predicates and PICK/DROP of 3 parameters (`bop abstract
-                # --objects 2 --max-predicates 4 --max-action-arity 3`). Letting such tiers
-                # in by default was tried: forklift then learns a 2-predicate model with
+                # in every grounding: unless the action arity bound is given (by the
+                # caller, or from entity hints in _search), such tiers are left out. This
+                # loses models in which one object plays several roles: gripper3ops_2x0
+                # has one with 2 objects (each a room, a ball and a gripper), 4 predicates
+                # and PICK/DROP of 3 parameters (`bop abstract --objects 2
+                # --max-predicates 4 --max-action-arity 3`). Letting such tiers in by
+                # default was tried: forklift then learns a 2-predicate model with
                 # 3-parameter actions and blocks3ops/blocks4ops miss 120 s.
                 top_k = max_k if bounds.max_action_arity is not None else min(max_k, max(n, 1))
                 for k in range(min(1, max_k), top_k + 1):
