@@ -29,12 +29,15 @@ controls, the learnt nogoods and a candidate whose check ran out of time are kep
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import clingo
 
-from bop_core.abstraction.asp_program import decode_model, encoding_path
+from bop_core.abstraction.asp_program import DecodedModel, decode_model, encoding_path
 from bop_core.abstraction.clingo_call import CallOutcome
+
+#: (model, deadline) -> True: accepted, False: refuted, None: out of time
+FinalCheck = Callable[[DecodedModel, float], "bool | None"]
 
 #: the atoms of a model that make up its schema (and the leading graph's object count)
 SCHEMA_ATOMS = frozenset({"pred", "parity", "aarity", "neq", "pre", "add", "del", "obj"})
@@ -55,26 +58,31 @@ class CegarProgram:
     :class:`~bop_core.abstraction.clingo_call.GroundedProgram`."""
 
     def __init__(self, proposer_programs: list[str], checker_programs: list[str],
-                 threads: int = 1):
+                 threads: int = 1, final_check: FinalCheck | None = None,
+                 final_check_s: float = 30.0):
         start = time.perf_counter()
         parallel = [f"--parallel-mode={threads}"] if threads > 1 else []
         self.proposer = clingo.Control(["--opt-mode=ignore"] + parallel)
         self.proposer.load(encoding_path("strips.lp"))
         self.proposer.add("base", [], "\n".join(proposer_programs))
         self.proposer.ground([("base", [])])
-        self.checker = clingo.Control(["--opt-mode=ignore"] + parallel)
-        self.checker.load(encoding_path("strips.lp"))
-        self.checker.add("base", [], "\n".join(checker_programs))
-        self.checker.ground([("base", [])])
         self.ground_s = time.perf_counter() - start
-        # the checker's schema atoms (a proposal assumes each true or false)
-        self._schema = [a.symbol for a in self.checker.symbolic_atoms
-                        if _schema_symbol(a.symbol, 1)]
-        self._literal = {a.literal: a.symbol for a in self.checker.symbolic_atoms
-                         if _schema_symbol(a.symbol, 1)}
+        # the checker is grounded when the first proposal comes (a tier the proposer
+        # refutes, or that runs out of time first, never pays for it)
+        self._options = ["--opt-mode=ignore"] + parallel
+        self._checker_programs = checker_programs
+        self._checker: _Checker | None = None
+        # a model the checker accepts must also pass final_check (the solver: a
+        # fixed-model solve on each graph that refuted an earlier model), which may take
+        # up to final_check_s even past the call's own time limit (a timed-out check
+        # starts over); a refuted model's whole schema becomes a nogood
+        self.final_check = final_check
+        self.final_check_s = final_check_s
         self._pending: frozenset[clingo.Symbol] | None = None  # proposal not yet checked
         self._cuts = 0
         self.refutations = 0  # proposals the checker refuted, over all calls
+        # names of the graphs only the checker has (the solver's refuting graphs), if any
+        self.checked_on: list[str] = []
         self.solved_s = 0.0
 
     # ------------------------------------------------------------------ one call
@@ -98,8 +106,20 @@ class CegarProgram:
             if status == "unknown":
                 break
             if status == "sat":
+                model = decode_model(symbols, labels, domain_name)
+                if self.final_check is not None:
+                    end = time.perf_counter() + self.final_check_s
+                    if total_s is not None:
+                        end = min(end, t0 + total_s)
+                    verdict = self.final_check(model, max(deadline, end))
+                    if verdict is None:
+                        break  # out of time: checked again on the next call
+                    if not verdict:
+                        self._exclude(self._pending, self._schema_nogood(self._pending))
+                        self._pending = None
+                        continue
                 outcome.status = "sat"
-                outcome.model = decode_model(symbols, labels, domain_name)
+                outcome.model = model
                 outcome.model.cost = []
                 outcome.first_model_s = outcome.best_model_s = time.perf_counter() - t0
                 self._pending = None
@@ -110,6 +130,7 @@ class CegarProgram:
             self._exclude(self._pending, core)
             self._pending = None
         outcome.seconds = time.perf_counter() - t0
+        outcome.ground_s = self.ground_s
         self.solved_s += outcome.seconds
         return outcome
 
@@ -145,15 +166,28 @@ class CegarProgram:
         return frozenset(s for s in symbols if _schema_symbol(s, 1)), "sat"
 
     def _check(self, proposal: frozenset, deadline: float):
-        assumptions = [(s, s in proposal) for s in self._schema]
-        result, symbols, core = self._timed_solve(self.checker, deadline,
+        """("sat", the checker's model, []), ("unsat", None, its core over the schema
+        literals) or ("unknown", None, []) when ``deadline`` comes first."""
+        if self._checker is None:
+            start = time.perf_counter()
+            self._checker = _Checker(self._checker_programs, self._options)
+            self.ground_s += time.perf_counter() - start
+        checker = self._checker
+        assumptions = [(x, x in proposal) for x in checker.schema]
+        result, symbols, core = self._timed_solve(checker.control, deadline,
                                                   assumptions=assumptions)
         if result is None:
             return "unknown", None, []
         if result.satisfiable:
-            return "sat", [s for s in symbols if s.name in _SHOWN], []
-        return "unsat", None, [self._literal[abs(lit)] for lit in core
-                               if abs(lit) in self._literal]
+            return "sat", [x for x in symbols if x.name in _SHOWN], []
+        return "unsat", None, [checker.literal[abs(lit)] for lit in core
+                               if abs(lit) in checker.literal]
+
+    def _schema_nogood(self, proposal: frozenset) -> list[clingo.Symbol]:
+        """Every schema literal of the proposer except the object count: a nogood that
+        excludes exactly ``proposal``'s schema, whatever the objects."""
+        return [a.symbol for a in self.proposer.symbolic_atoms
+                if _schema_symbol(a.symbol, 1) and a.symbol.name != "obj"]
 
     def _exclude(self, proposal: frozenset, core: Sequence[clingo.Symbol]) -> None:
         """Add the nogood of a refuted proposal's core to the proposer."""
@@ -169,3 +203,17 @@ class CegarProgram:
 #: the atoms ``decode_model`` reads (the encoding's #show list)
 _SHOWN = frozenset({"obj", "pred", "parity", "aarity", "neq", "pre", "add", "del", "val",
                     "static", "unobserved", "emap", "qtype", "ptype"})
+
+
+class _Checker:
+    """One grounded checker of :class:`CegarProgram`: the control and its schema atoms
+    (a proposal assumes each true or false), with their solver literals."""
+
+    def __init__(self, programs: list[str], options: list[str]):
+        self.control = clingo.Control(options)
+        self.control.load(encoding_path("strips.lp"))
+        self.control.add("base", [], "\n".join(programs))
+        self.control.ground([("base", [])])
+        atoms = [a for a in self.control.symbolic_atoms if _schema_symbol(a.symbol, 1)]
+        self.schema = [a.symbol for a in atoms]
+        self.literal = {a.literal: a.symbol for a in atoms}
