@@ -9,7 +9,7 @@ start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
         [--only REGEX] [--threads 1] [--cegar-from-arity K] [--param-symmetry]
-        [--check-refuting-graphs] [--verbose]
+        [--check-graph-ratio R] [--verbose]
 """
 
 from __future__ import annotations
@@ -57,10 +57,10 @@ def main() -> int:
                         help="search tiers with a label of at least this many parameters by "
                              "proposing schemas on a ball of the leading graph and checking "
                              "them on the learning graphs (cegar.py; default: never)")
-    parser.add_argument("--check-refuting-graphs", action="store_true",
-                        help="after a larger graph refutes a model, check every tier's models "
-                             "on all of it, with unsatisfiable cores as nogoods, instead of "
-                             "learning from growing balls of it (default: balls)")
+    parser.add_argument("--check-graph-ratio", type=float, default=None,
+                        help="a refuting graph with at most this many times the learning "
+                             "graphs' edges is checked whole in every later tier instead of "
+                             "learned from in balls (0: never; default: the solver's)")
     parser.add_argument("--param-symmetry", action="store_true",
                         help="break parameter symmetry in the joint program (strips.lp)")
     parser.add_argument("--verbose", action="store_true",
@@ -82,7 +82,8 @@ def main() -> int:
         solver = ASPAbstractionSolver(threads=args.threads,
                                       cegar_from_arity=args.cegar_from_arity,
                                       param_symmetry=args.param_symmetry,
-                                      check_refuting_graphs=args.check_refuting_graphs)
+                                      **({} if args.check_graph_ratio is None else
+                                         {"check_graph_ratio": args.check_graph_ratio}))
         start = time.perf_counter()
 
         def trace(message: str, start: float = start) -> None:

@@ -29,15 +29,12 @@ controls, the learnt nogoods and a candidate whose check ran out of time are kep
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import clingo
 
-from bop_core.abstraction.asp_program import DecodedModel, decode_model, encoding_path
+from bop_core.abstraction.asp_program import decode_model, encoding_path
 from bop_core.abstraction.clingo_call import CallOutcome
-
-#: (model, deadline) -> True: accepted, False: refuted, None: out of time
-FinalCheck = Callable[[DecodedModel, float], "bool | None"]
 
 #: the atoms of a model that make up its schema (and the leading graph's object count)
 SCHEMA_ATOMS = frozenset({"pred", "parity", "aarity", "neq", "pre", "add", "del", "obj"})
@@ -58,8 +55,7 @@ class CegarProgram:
     :class:`~bop_core.abstraction.clingo_call.GroundedProgram`."""
 
     def __init__(self, proposer_programs: list[str], checker_programs: list[str],
-                 threads: int = 1, final_check: FinalCheck | None = None,
-                 final_check_s: float = 30.0):
+                 threads: int = 1):
         start = time.perf_counter()
         parallel = [f"--parallel-mode={threads}"] if threads > 1 else []
         self.proposer = clingo.Control(["--opt-mode=ignore"] + parallel)
@@ -72,12 +68,6 @@ class CegarProgram:
         self._options = ["--opt-mode=ignore"] + parallel
         self._checker_programs = checker_programs
         self._checker: _Checker | None = None
-        # a model the checker accepts must also pass final_check (the solver: a
-        # fixed-model solve on each graph that refuted an earlier model), which may take
-        # up to final_check_s even past the call's own time limit (a timed-out check
-        # starts over); a refuted model's whole schema becomes a nogood
-        self.final_check = final_check
-        self.final_check_s = final_check_s
         self._pending: frozenset[clingo.Symbol] | None = None  # proposal not yet checked
         self._cuts = 0
         self.refutations = 0  # proposals the checker refuted, over all calls
@@ -106,20 +96,8 @@ class CegarProgram:
             if status == "unknown":
                 break
             if status == "sat":
-                model = decode_model(symbols, labels, domain_name)
-                if self.final_check is not None:
-                    end = time.perf_counter() + self.final_check_s
-                    if total_s is not None:
-                        end = min(end, t0 + total_s)
-                    verdict = self.final_check(model, max(deadline, end))
-                    if verdict is None:
-                        break  # out of time: checked again on the next call
-                    if not verdict:
-                        self._exclude(self._pending, self._schema_nogood(self._pending))
-                        self._pending = None
-                        continue
                 outcome.status = "sat"
-                outcome.model = model
+                outcome.model = decode_model(symbols, labels, domain_name)
                 outcome.model.cost = []
                 outcome.first_model_s = outcome.best_model_s = time.perf_counter() - t0
                 self._pending = None
@@ -182,12 +160,6 @@ class CegarProgram:
             return "sat", [x for x in symbols if x.name in _SHOWN], []
         return "unsat", None, [checker.literal[abs(lit)] for lit in core
                                if abs(lit) in checker.literal]
-
-    def _schema_nogood(self, proposal: frozenset) -> list[clingo.Symbol]:
-        """Every schema literal of the proposer except the object count: a nogood that
-        excludes exactly ``proposal``'s schema, whatever the objects."""
-        return [a.symbol for a in self.proposer.symbolic_atoms
-                if _schema_symbol(a.symbol, 1) and a.symbol.name != "obj"]
 
     def _exclude(self, proposal: frozenset, core: Sequence[clingo.Symbol]) -> None:
         """Add the nogood of a refuted proposal's core to the proposer."""

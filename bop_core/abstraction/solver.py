@@ -333,7 +333,16 @@ class ASPAbstractionSolver:
     program (None, the default: never; hanoi1op_3x2's 5-object 3-predicate arity-3 tier
     gets a model in 9-11 s instead of 20-60 s, but forklift's 2-object arity-2 tier in
     none within 30 s, against 0.5 s jointly); ``param_symmetry``: the joint program also
-    breaks parameter symmetry (``strips.lp``; off by default, see there).
+    breaks parameter symmetry (``strips.lp``; off by default, see there);
+    ``check_graph_ratio``: a verification graph that refutes a model, with at most this
+    many times the edges of the learning graphs together, does not join the learning set
+    as growing balls; instead every later complete-mode tier is a
+    :class:`~bop_core.abstraction.cegar.CegarProgram` whose proposer is the joint program
+    of the learning graphs and whose checker adds all of each such graph (0: never).
+    hanoi1op (78 edges against 24) gets its generalising 2-predicate model this way:
+    with the tier pinned (5 objects, 2 predicates, arity 3) in 73 s against 118 s from
+    balls, one run each; blocks3ops_4 (240 edges against 30) is learned from in balls:
+    checked whole, the family missed 120 s.
     """
 
     name = "asp"
@@ -345,7 +354,7 @@ class ASPAbstractionSolver:
                  max_split_labels: int = 3, split_from_arity: int = 3,
                  extra_objects: int = 1, defer_passes: int = 2,
                  cegar_from_arity: int | None = None, cegar_radius: int = 1,
-                 param_symmetry: bool = False, check_refuting_graphs: bool = False):
+                 param_symmetry: bool = False, check_graph_ratio: float = 4.0):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -362,11 +371,8 @@ class ASPAbstractionSolver:
         self.cegar_from_arity = cegar_from_arity
         self.cegar_radius = cegar_radius
         self.param_symmetry = param_symmetry
-        self.check_refuting_graphs = check_refuting_graphs
+        self.check_graph_ratio = check_graph_ratio
         self._check_graphs: list[TransitionGraph] = []
-        # refuting graph name -> (node states, objects) found for the last model that the
-        # checking tiers accepted (_checking_program)
-        self._checked_states: dict[str, tuple] = {}
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
         self._refuted_shape: dict[str, tuple[int, tuple[int, ...]]] = {}
@@ -456,9 +462,8 @@ class ASPAbstractionSolver:
             # simplifying it on the learning graphs alone could lose what they need)
             checked = [g for g in self._check_graphs
                        if g.name in search_stats.get("checked_on", ())]
-            states, objects = self._learning_states(model, learning)
-            for g in checked:
-                states[g.name], objects[g.name] = self._checked_states[g.name]
+            # (the checker numbered them after the learning graphs, in this order)
+            states, objects = self._learning_states(model, [*learning, *checked])
             model.domain = simplify_domain(model.domain, [*learning, *checked], states,
                                            objects, partial=not search_stats["complete"],
                                            partial_names=set(self._balls))
@@ -550,7 +555,10 @@ class ASPAbstractionSolver:
 
     def _learn_from_refutation(self, refuted: TransitionGraph, learning: list,
                                pending: list, tried: list[str], say: Progress) -> None:
-        """Add a growing ball around node 0 of ``refuted`` to the learning set.
+        """Add a growing ball around node 0 of ``refuted`` to the learning set, or, when
+        ``refuted`` has at most ``check_graph_ratio`` times the edges of the whole learning
+        graphs and no ball of it is learned from, check every later tier's schemas on all
+        of it (``_check_graphs``, :meth:`_checking_program`).
 
         Synthesis cost grows with the nodes of every learning graph, so the refuting graph
         first contributes only its neighbourhood of node 0 (interior nodes stay complete);
@@ -558,15 +566,17 @@ class ASPAbstractionSolver:
         from; then that graph leads the learning set and smaller whole graphs move back to
         verification.
         """
-        if self.check_refuting_graphs and all(g.name != refuted.name
-                                              for g in self._check_graphs):
+        previous = next((g for g in learning if g.name.startswith(refuted.name + "[r=")), None)
+        # (compared with the whole learning graphs; a graph learned from in balls stays so)
+        learned_edges = sum(len(g.edges) for g in learning if g.name not in self._balls)
+        if previous is None and len(refuted.edges) <= self.check_graph_ratio * learned_edges \
+                and all(g.name != refuted.name for g in self._check_graphs):
             self._check_graphs.append(refuted)
-            tried.append(f"model refuted by {refuted.name}; from now on a tier's schemas "
-                         f"are proposed on a ball of {learning[0].name}, checked on the "
-                         f"learning graphs and then on all of {refuted.name}")
+            tried.append(f"model refuted by {refuted.name}; from now on the schemas a tier "
+                         f"proposes are checked on the learning graphs and all of "
+                         f"{refuted.name} together")
             say(tried[-1])
             return
-        previous = next((g for g in learning if g.name.startswith(refuted.name + "[r=")), None)
         # the radius doubles: each refutation costs a verification, so few, wide steps
         radius = 2 * self._balls[previous.name][0] if previous is not None else 1
         ball, interior = ball_subgraph(refuted, radius)
@@ -893,8 +903,8 @@ class ASPAbstractionSolver:
                     if resumed:
                         program, size = grounded.pop(config)
                     elif complete and self._check_graphs:
-                        program = self._checking_program(config, learning, labels, bounds,
-                                                         label_ids, programs, deadline)
+                        program = self._checking_program(config, learning, label_ids,
+                                                         programs)
                     elif self._use_cegar(config, learning, complete):
                         proposer = self._proposer_programs(config, learning[0], labels, bounds,
                                                            label_ids)
@@ -943,40 +953,20 @@ class ASPAbstractionSolver:
         return None, {}
 
     def _checking_program(self, config: SearchConfig, learning: list[TransitionGraph],
-                          labels: Sequence[str], bounds: AbstractionBounds,
-                          label_ids: Mapping[str, int], programs: list[str],
-                          deadline: float | None) -> CegarProgram:
+                          label_ids: Mapping[str, int], programs: list[str]
+                          ) -> CegarProgram:
         """A tier searched once a larger graph has refuted a model (``_check_graphs``):
-        schemas proposed on the ``cegar_radius`` ball of the leading graph (or on the
-        learning graphs when the ball is all of it), checked on the learning graphs under
-        assumptions (cores as nogoods), and a schema the learning graphs accept is
-        checked on every refuting graph by :meth:`find_valuation` (a refuted schema is
-        excluded whole). The refuting graphs stay whole: hanoi1op_3x3's balls of 5 and 11
-        nodes accept schemas that all of it refutes."""
-        leading = learning[0]
-        ball, _ = ball_subgraph(leading, self.cegar_radius)
-        if len(learning) == 1 and len(ball.nodes) < len(leading.nodes):
-            proposer = self._proposer_programs(config, leading, labels, bounds,
-                                               dict(label_ids))
-        else:
-            proposer = programs
-        check_graphs = list(self._check_graphs)
-
-        def generalises(model: DecodedModel, until: float) -> bool | None:
-            if deadline is not None:
-                until = min(until, deadline)
-            most = min(self.max_objects, 2 * max(map(len, model.objects.values())) + 4)
-            self._checked_states = {}
-            for g in check_graphs:
-                found = self.find_valuation(model.domain, labels, g, deadline=until,
-                                            max_objects=most)
-                if found is None:
-                    return None if time.perf_counter() >= until else False
-                self._checked_states[g.name] = found
-            return True
-
-        program = CegarProgram(proposer, programs, self.threads, final_check=generalises)
-        program.checked_on = [g.name for g in check_graphs]
+        the joint program of the learning graphs proposes schemas, and a checker over the
+        learning graphs and all of every refuting graph (up to ``extra_objects`` more
+        objects than the tier's bound) completes them under assumptions; the core of a
+        failed check is a nogood of the proposer. The refuting graphs stay whole:
+        hanoi1op_3x3's balls of 5 and 11 nodes accept schemas that all of it refutes."""
+        checks: list[str] = []
+        for i, g in enumerate(self._check_graphs, start=len(learning) + 1):
+            rng = (1, config.objects + self.extra_objects)
+            checks += graph_facts(GraphFacts(g, i, None, rng), dict(label_ids))
+        program = CegarProgram(programs, programs + checks, self.threads)
+        program.checked_on = [g.name for g in self._check_graphs]
         return program
 
     def _use_cegar(self, config: SearchConfig, learning: Sequence[TransitionGraph],
