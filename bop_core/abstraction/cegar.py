@@ -20,6 +20,12 @@ fixed, gets its valuations in 0.04 s. :class:`CegarProgram` splits the two:
   every schema that shares the core (hanoi1op_3x2, 5 objects, 3 predicates, arity 3: a
   core has about 25 of the 114 schema literals; the tier takes about 40 refutations).
 
+The solver also uses it the other way round, once a larger graph has refuted a model
+(``ASPAbstractionSolver._checking_program``): the proposer is then the tier's joint
+program over the learning graphs and the checker adds all of the refuting graph, so a
+model of the checker also explains that graph (hanoi1op: 1 to 3 refutations, each check
+on hanoi1op_3x3 taking 1 to 37 s). The checker is grounded when the first proposal comes.
+
 An unsatisfiable proposer refutes the tier (it is a relaxation, and the nogoods are
 implied); an empty core means the checker is unsatisfiable whatever the schema. Calls
 are resumable like :class:`~bop_core.abstraction.clingo_call.GroundedProgram`: both

@@ -26,11 +26,15 @@ The search runs an outer loop over small hyperparameters, cheapest first:
 - Tiers whose actions have at most one parameter ground unary and nullary predicates
   only (binary schema atoms need two distinct parameters), which keeps their grounding
   small.
-  When a verification graph refutes the model, it joins the learning set (the
-  learner-strips practice of learning on small instances and verifying on larger ones):
-  first a ball around its node 0 whose boundary nodes keep their out-degrees in the whole
-  graph (``boundary_degrees``); the refuted model's tier is then tried first, and tiers
-  that add only predicates over its parameters and objects come later.
+  When a verification graph refutes the model (the learner-strips practice of learning
+  on small instances and verifying on larger ones), a graph of at most
+  ``check_graph_ratio`` times the learning graphs' edges is checked whole by every later
+  tier (:meth:`ASPAbstractionSolver._checking_program`: schemas from the joint program,
+  checked with that graph under assumptions, cores as nogoods); a larger one joins the
+  learning set, first as a ball around its node 0 whose boundary nodes keep their
+  out-degrees in the whole graph (``boundary_degrees``). The refuted model's tier is then
+  tried first, and tiers that add only predicates over its parameters and objects come
+  later.
 
 Partial graphs (paper 6.1.1): with ``assume_complete=False`` (or when no model makes the
 observed graph complete), every observed edge must be explained but the model may add
@@ -921,6 +925,16 @@ class ASPAbstractionSolver:
                                                       bounds.max_predicate_arity),
                                                   nodes=sum(len(g.nodes) for g in learning),
                                                   label_edges=label_edges)
+                        # a checking tier's checker grounds each refuting graph as well
+                        checking = bool(getattr(program, "checked_on", None))
+                        for g in self._check_graphs if checking else ():
+                            wider = SearchConfig(config.objects + self.extra_objects,
+                                                 config.predicates, config.action_arity,
+                                                 config.label_arities)
+                            size += grounding_estimate(
+                                len(g.edges), wider,
+                                config.predicate_arity(bounds.max_predicate_arity),
+                                nodes=len(g.nodes))
                     out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
                     spent[config] = spent.get(config, 0.0) + out.seconds
                     how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
