@@ -344,9 +344,9 @@ class ASPAbstractionSolver:
     :class:`~bop_core.abstraction.cegar.CegarProgram` whose proposer is the joint program
     of the learning graphs and whose checker adds all of each such graph (0: never).
     hanoi1op (78 edges against 24) gets its generalising 2-predicate model this way:
-    with the tier pinned (5 objects, 2 predicates, arity 3) in 73 s against 118 s from
-    balls, one run each; blocks3ops_4 (240 edges against 30) is learned from in balls:
-    checked whole, the family missed 120 s.
+    with the tier pinned (5 objects, 2 predicates, arity 3) in 73 and 98 s against 118
+    and 142 s from balls (two runs each); blocks3ops_4 (240 edges against 30) is learned
+    from in balls: checked whole, the family missed 120 s.
     """
 
     name = "asp"
@@ -435,7 +435,7 @@ class ASPAbstractionSolver:
         pending = sorted(verify_graphs, key=lambda g: (len(g.nodes), len(g.edges)))
         self._pending = pending  # the search reads it (mutated in place below)
         # graphs that refuted a model: every complete-mode tier then checks its models on
-        # them (_learn_from_refutation, _check_graph_facts)
+        # them (_learn_from_refutation, _checking_program)
         self._check_graphs: list[TransitionGraph] = []
         tried: list[str] = []
         self._cover_labels(learning, pending, labels, tried, say)
