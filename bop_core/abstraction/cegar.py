@@ -77,8 +77,6 @@ class CegarProgram:
         self._pending: frozenset[clingo.Symbol] | None = None  # proposal not yet checked
         self._cuts = 0
         self.refutations = 0  # proposals the checker refuted, over all calls
-        # names of the graphs only the checker has (the solver's refuting graphs), if any
-        self.checked_on: list[str] = []
         self.solved_s = 0.0
 
     # ------------------------------------------------------------------ one call
