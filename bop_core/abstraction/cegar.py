@@ -88,7 +88,7 @@ class CegarProgram:
         t0 = time.perf_counter()
         limit = call_time_s if total_s is None else min(call_time_s, total_s)
         deadline = t0 + limit
-        outcome = CallOutcome(status="unknown", ground_s=self.ground_s)
+        outcome = CallOutcome(status="unknown")  # ground_s is set at the end
         while True:
             if self._pending is None:
                 proposal, status = self._propose(deadline)

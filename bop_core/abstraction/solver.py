@@ -925,10 +925,10 @@ class ASPAbstractionSolver:
                                                   nodes=sum(len(g.nodes) for g in learning),
                                                   label_edges=label_edges)
                         # a checking tier's checker grounds each refuting graph as well
+                        wider = SearchConfig(config.objects + self.extra_objects,
+                                             config.predicates, config.action_arity,
+                                             config.label_arities)
                         for g in self._check_graphs if complete else ():
-                            wider = SearchConfig(config.objects + self.extra_objects,
-                                                 config.predicates, config.action_arity,
-                                                 config.label_arities)
                             size += grounding_estimate(
                                 len(g.edges), wider,
                                 config.predicate_arity(bounds.max_predicate_arity),
