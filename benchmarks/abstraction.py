@@ -9,7 +9,7 @@ start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
         [--only REGEX] [--threads 1] [--cegar-from-arity K] [--param-symmetry]
-        [--check-graph-ratio R] [--verbose]
+        [--check-graph-ratio R] [--effective-adds] [--verbose]
 """
 
 from __future__ import annotations
@@ -63,6 +63,9 @@ def main() -> int:
                              "learned from in balls (0: never; default: the solver's)")
     parser.add_argument("--param-symmetry", action="store_true",
                         help="break parameter symmetry in the joint program (strips.lp)")
+    parser.add_argument("--effective-adds", action="store_true",
+                        help="learn only models whose ground add effects are false before "
+                             "every observed transition (strips.lp; default: off)")
     parser.add_argument("--verbose", action="store_true",
                         help="print the solver's search trace (tiers, grounding, solving "
                              "seconds, refutations), to see where the time goes")
@@ -82,6 +85,7 @@ def main() -> int:
         solver = ASPAbstractionSolver(threads=args.threads,
                                       cegar_from_arity=args.cegar_from_arity,
                                       param_symmetry=args.param_symmetry,
+                                      effective_adds=args.effective_adds,
                                       **({} if args.check_graph_ratio is None else
                                          {"check_graph_ratio": args.check_graph_ratio}))
         start = time.perf_counter()

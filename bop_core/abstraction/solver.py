@@ -338,9 +338,11 @@ class ASPAbstractionSolver:
     gets a model in 9-11 s instead of 20-60 s, but forklift's 2-object arity-2 tier in
     none within 30 s, against 0.5 s jointly); ``param_symmetry``: the joint program also
     breaks parameter symmetry (``strips.lp``; off by default, see there);
-    ``check_graph_ratio``: a verification graph that refutes a model, with at most this
-    many times the edges of the learning graphs together, does not join the learning set
-    as growing balls; instead every later complete-mode tier is a
+    ``effective_adds``: only models whose ground add effects are false before every
+    observed transition (every effect is a change; ``strips.lp``, off by default, see
+    there for the figures); ``check_graph_ratio``: a verification graph that refutes a
+    model, with at most this many times the edges of the learning graphs together, does
+    not join the learning set as growing balls; instead every later complete-mode tier is a
     :class:`~bop_core.abstraction.cegar.CegarProgram` whose proposer is the joint program
     of the learning graphs and whose checker adds all of each such graph (0: never).
     hanoi1op (78 edges against 24) gets its generalising 2-predicate model this way:
@@ -358,7 +360,8 @@ class ASPAbstractionSolver:
                  max_split_labels: int = 3, split_from_arity: int = 3,
                  extra_objects: int = 1, defer_passes: int = 2,
                  cegar_from_arity: int | None = None, cegar_radius: int = 1,
-                 param_symmetry: bool = False, check_graph_ratio: float = 4.0):
+                 param_symmetry: bool = False, check_graph_ratio: float = 4.0,
+                 effective_adds: bool = False):
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
         self.threads = threads
@@ -376,6 +379,7 @@ class ASPAbstractionSolver:
         self.cegar_radius = cegar_radius
         self.param_symmetry = param_symmetry
         self.check_graph_ratio = check_graph_ratio
+        self.effective_adds = effective_adds
         self._check_graphs: list[TransitionGraph] = []
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
@@ -887,6 +891,7 @@ class ASPAbstractionSolver:
                                         f"{bounds.max_static_predicates}.")
                     if self.param_symmetry:
                         programs.append("param_symmetry.")
+                    programs += self._model_class_facts()
                     limit = min(slice_s, call_time - spent.get(config, 0.0))
                     if config == first_try:
                         # the retried tier's one long slice (blocks3ops' right tier on
@@ -1012,7 +1017,11 @@ class ASPAbstractionSolver:
                                 dict(label_ids))
         if bounds.max_static_predicates is not None:
             programs.append(f":- #count {{ P : static(P) }} > {bounds.max_static_predicates}.")
-        return programs + ["param_symmetry."]
+        return programs + ["param_symmetry."] + self._model_class_facts()
+
+    def _model_class_facts(self) -> list[str]:
+        """Facts that restrict the class of models every learning program searches."""
+        return ["effective_adds."] if self.effective_adds else []
 
     @staticmethod
     def _implied(config: SearchConfig, refuted: set[SearchConfig]) -> bool:
@@ -1221,6 +1230,7 @@ class ASPAbstractionSolver:
             n -= 1  # keep the diagnosis within the same memory bound as the search
         programs = bound_facts(labels, p, bounds.max_predicate_arity, k)
         programs += graph_facts(GraphFacts(graph, 1, None, (1, n)), label_ids)
+        programs += self._model_class_facts()
         out = _run_clingo(programs, [encoding_path("strips.lp"), encoding_path("soft_edges.lp")],
                           labels, self.call_time_s * 2, self.optimize_time_s * 2,
                           self.threads, self.domain_name)

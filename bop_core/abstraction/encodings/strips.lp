@@ -226,6 +226,21 @@ moved(I,N,M,O) :- down(I,N,M,_,O,_), O > 0.  moved(I,N,M,O) :- down(I,N,M,_,_,O)
 :- mapped(I,N,M,L), down(I,N,M,P,O1,O2), not edel(I,N,M,L,P,O1,O2).
 :- eadd(I,N,M,L,P,O1,O2), not val(I,M,P,O1,O2).
 :- edel(I,N,M,L,P,O1,O2), not eadd(I,N,M,L,P,O1,O2), val(I,M,P,O1,O2).
+% Effective adds (on with the fact effective_adds; solver.py: ASPAbstractionSolver(
+% effective_adds=True)): an edge's ground add effects are false before the edge, so every
+% ground effect is a change (deletes are preconditions, so true before); as the
+% state-constraint option of Rodriguez et al. (KR 2021). It leaves out models with a
+% redundant add, which no natural domain of ../shared/graphs needs, and it is the
+% strongest help found for the distinct-valuation constraints above, which make the
+% arity-3 tiers hard (without them hanoi1op_3x2's 5-object tier is solved in under 2 s,
+% with them in 10 s in 1 of 6 seeded runs). hanoi1op_3x2 objects<=5 predicates<=2
+% arity<=3: a model within 10 s in 5 of 6 seeded runs instead of 1 of 6; objects<=3
+% predicates<=3 refuted in 19 s instead of over 30 s. Off by default: blocks4ops' search
+% took 22-55 s with it against 18 s without (one run), and the default search of hanoi1op
+% still found no model in 240 s. A model it learns is checked by the verifier as usual;
+% valuations for a given model (fmode) do not use it.
+#defined effective_adds/0.
+:- effective_adds, eadd(I,N,M,L,P,O1,O2), val(I,N,P,O1,O2), not fmode.
 
 % completeness: every applicable grounding in a complete node realises an edge
 realised(I,N,L,T) :- emap(I,N,_,L,T).
