@@ -53,3 +53,22 @@ def test_effective_adds_leaves_out_models_with_a_redundant_add():
     solver = ASPAbstractionSolver(threads=1, effective_adds=True)
     with pytest.raises(AbstractionError, match="no STRIPS model"):
         solver.solve([graph], NULLARY, time_limit_s=60, assume_complete=True)
+
+
+def test_bop_abstract_passes_effective_adds_to_the_solver(tmp_path):
+    from click.testing import CliRunner
+
+    from bop_core.cli import cli
+    from bop_core.graph.io import write_graph_json
+
+    path = tmp_path / "two_ways.json"
+    write_graph_json(_two_ways_into_one(), path)
+    args = ["abstract", str(path), "--objects", "1", "--max-predicates", "3",
+            "--max-predicate-arity", "0", "--max-action-arity", "0", "--complete", "--quiet"]
+    runner = CliRunner()
+    plain = runner.invoke(cli, [*args, "--out", str(tmp_path / "plain")])
+    assert plain.exit_code == 0, plain.output
+    assert (tmp_path / "plain" / "domain.pddl").exists()
+    effective = runner.invoke(cli, [*args, "--effective-adds", "--out", str(tmp_path / "eff")])
+    assert effective.exit_code != 0
+    assert "no STRIPS model" in (tmp_path / "eff" / "report.md").read_text()

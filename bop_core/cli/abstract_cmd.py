@@ -50,13 +50,19 @@ def _progress(quiet: bool):
 @click.option("--max-predicate-arity", type=int, default=2, show_default=True)
 @click.option("--max-action-arity", type=int, default=None)
 @click.option("--max-static", type=int, default=None, help="Most static predicates.")
+@click.option("--effective-adds", is_flag=True,
+              help="Learn only models whose ground add effects are false before every "
+                   "observed transition (every effect is a change; faster on hard "
+                   "arity-3 tiers, see strips.lp). Passed to the backend as "
+                   "effective_adds=True.")
 @click.option("--solver", default="asp", show_default=True,
               help="AbstractionSolver backend name (see `bop plugins`).")
 @click.option("--verify", "verify_again", is_flag=True,
               help="Also print the independent verifier's verdict per graph.")
 @click.option("--quiet", is_flag=True, help="No progress output.")
 def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, max_predicates,
-             max_predicate_arity, max_action_arity, max_static, solver, verify_again, quiet):
+             max_predicate_arity, max_action_arity, max_static, effective_adds, solver,
+             verify_again, quiet):
     """Learn the simplest STRIPS domain whose grounding regenerates GRAPH_FILES (.lp/.json)."""
     from bop_core.abstraction.artifacts import write_abstraction
     from bop_core.abstraction.types import AbstractionBounds
@@ -69,7 +75,8 @@ def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, m
                                max_predicate_arity=max_predicate_arity,
                                max_action_arity=max_action_arity, num_objects=objects,
                                max_static_predicates=max_static)
-    backend = load_backend("abstraction_solver", solver)
+    backend = load_backend("abstraction_solver", solver,
+                           **({"effective_adds": True} if effective_adds else {}))
     kwargs = {"verify_graphs": checks, "assume_complete": None if partial is None else not partial}
     try:
         result = backend.solve(graphs, bounds, time_limit, _progress(quiet), **kwargs)
