@@ -236,9 +236,9 @@ moved(I,N,M,O) :- down(I,N,M,_,O,_), O > 0.  moved(I,N,M,O) :- down(I,N,M,_,_,O)
 % with them in 10 s in 1 of 6 seeded runs). hanoi1op_3x2 objects<=5 predicates<=2
 % arity<=3: a model within 10 s in 5 of 6 seeded runs instead of 1 of 6; objects<=3
 % predicates<=3 refuted in 19 s instead of over 30 s. Off by default: blocks4ops' search
-% took 22-55 s with it against 18 s without (one run), and the default search of hanoi1op
-% still found no model in 240 s. A model it learns is checked by the verifier as usual;
-% valuations for a given model (fmode) do not use it.
+% took 22, 41 and 55 s with it against 18 s without (one run on the same host), and the
+% default search of hanoi1op still found no model in 240 s. A model it learns is checked
+% by the verifier as usual; valuations for a given model (fmode) do not use it.
 #defined effective_adds/0.
 :- effective_adds, eadd(I,N,M,L,P,O1,O2), val(I,N,P,O1,O2), not fmode.
 
