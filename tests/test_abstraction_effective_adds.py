@@ -72,3 +72,20 @@ def test_bop_abstract_passes_effective_adds_to_the_solver(tmp_path):
     effective = runner.invoke(cli, [*args, "--effective-adds", "--out", str(tmp_path / "eff")])
     assert effective.exit_code != 0
     assert "no STRIPS model" in (tmp_path / "eff" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("effective_adds", [False, True])
+def test_a_search_out_of_time_suggests_effective_adds_when_it_is_off(effective_adds):
+    from pathlib import Path
+
+    from bop_core.graph.io import read_graph
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "graphs" / "hanoi1op_3x2.lp"
+    if not shared.exists():
+        pytest.skip("../shared/graphs is not beside the repository")
+    solver = ASPAbstractionSolver(threads=1, call_time_s=0.5, optimize_time_s=0.5,
+                                  effective_adds=effective_adds)
+    with pytest.raises(AbstractionError) as raised:
+        solver.solve([read_graph(shared)], time_limit_s=2, assume_complete=True)
+    assert "time limit" in str(raised.value)
+    assert ("--effective-adds" in str(raised.value)) is not effective_adds

@@ -1237,8 +1237,12 @@ class ASPAbstractionSolver:
         conflicts = [(a, labels[lab - 1], b) for _, a, b, lab in out.drops]
         what = (f"these edges cannot be explained together with the rest: {conflicts[:20]}"
                 if conflicts else "the solver could not isolate conflicting edges in time")
+        timed_out = any("(time limit)" in line for line in tried)
+        hint = (" With 3-parameter actions, pinned bounds and effective_adds=True "
+                "(`bop abstract --effective-adds`) are often much faster."
+                if timed_out and not self.effective_adds else "")
         return AbstractionError(
             f"no STRIPS model found for {[g.name for g in learning]} within the bounds "
             f"tried ({len(tried)} configurations; last: {tried[-1] if tried else 'none'}); "
             f"{what}. Check these transitions (annotation errors?) or raise the bounds / "
-            "time limit.", tried=tried, conflicts=conflicts)
+            f"time limit.{hint}", tried=tried, conflicts=conflicts)
