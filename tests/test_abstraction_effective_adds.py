@@ -10,12 +10,17 @@ would have the same valuation. The option must turn the first answer into the se
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+from click.testing import CliRunner
 
 from bop_core.abstraction.solver import ASPAbstractionSolver
 from bop_core.abstraction.types import AbstractionBounds
 from bop_core.abstraction.verify import verify_abstraction
+from bop_core.cli import cli
 from bop_core.errors import AbstractionError
+from bop_core.graph.io import read_graph, write_graph_json
 from bop_core.graph.model import TransitionGraph
 
 NULLARY = AbstractionBounds(num_objects=1, max_predicates=3, max_predicate_arity=0,
@@ -56,11 +61,6 @@ def test_effective_adds_leaves_out_models_with_a_redundant_add():
 
 
 def test_bop_abstract_passes_effective_adds_to_the_solver(tmp_path):
-    from click.testing import CliRunner
-
-    from bop_core.cli import cli
-    from bop_core.graph.io import write_graph_json
-
     path = tmp_path / "two_ways.json"
     write_graph_json(_two_ways_into_one(), path)
     args = ["abstract", str(path), "--objects", "1", "--max-predicates", "3",
@@ -76,10 +76,6 @@ def test_bop_abstract_passes_effective_adds_to_the_solver(tmp_path):
 
 @pytest.mark.parametrize("effective_adds", [False, True])
 def test_a_search_out_of_time_suggests_effective_adds_when_it_is_off(effective_adds):
-    from pathlib import Path
-
-    from bop_core.graph.io import read_graph
-
     shared = Path(__file__).resolve().parents[2] / "shared" / "graphs" / "hanoi1op_3x2.lp"
     if not shared.exists():
         pytest.skip("../shared/graphs is not beside the repository")
