@@ -387,6 +387,7 @@ class ASPAbstractionSolver:
         self._retry: dict[str, SearchConfig] = {}
         self._object_floor: dict[str, int] = {}
         self._ball_degrees: dict[str, dict[tuple[int, str], int]] = {}
+        self._timed_out = False
 
     # ------------------------------------------------------------------ public API
     def solve(self, graphs: list[TransitionGraph], bounds: AbstractionBounds | None = None,
@@ -442,6 +443,7 @@ class ASPAbstractionSolver:
         # them (_learn_from_refutation, _checking_program)
         self._check_graphs: list[TransitionGraph] = []
         tried: list[str] = []
+        self._timed_out = False  # whether a search stopped at the time limit (_search)
         self._cover_labels(learning, pending, labels, tried, say)
         started = time.perf_counter()
         modes = [True, False] if assume_complete is None else [assume_complete]
@@ -868,6 +870,7 @@ class ASPAbstractionSolver:
                         continue
                     remaining = None if deadline is None else deadline - time.perf_counter()
                     if remaining is not None and remaining <= 0.5:
+                        self._timed_out = True
                         tried.append(f"{mode}: stopped before {config} (time limit)")
                         say(tried[-1])
                         return None, {}
@@ -1237,10 +1240,9 @@ class ASPAbstractionSolver:
         conflicts = [(a, labels[lab - 1], b) for _, a, b, lab in out.drops]
         what = (f"these edges cannot be explained together with the rest: {conflicts[:20]}"
                 if conflicts else "the solver could not isolate conflicting edges in time")
-        timed_out = any("(time limit)" in line for line in tried)
         hint = (" With 3-parameter actions, pinned bounds and effective_adds=True "
                 "(`bop abstract --effective-adds`) are often much faster."
-                if timed_out and not self.effective_adds else "")
+                if self._timed_out and not self.effective_adds else "")
         return AbstractionError(
             f"no STRIPS model found for {[g.name for g in learning]} within the bounds "
             f"tried ({len(tried)} configurations; last: {tried[-1] if tried else 'none'}); "
