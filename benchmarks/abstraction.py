@@ -9,12 +9,18 @@ start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
         [--only REGEX] [--threads 1] [--cegar-from-arity K] [--param-symmetry]
-        [--check-graph-ratio R] [--effective-adds] [--verbose]
+        [--check-graph-ratio R] [--effective-adds] [--bounds RECORDS.json] [--verbose]
+
+``--bounds benchmarks/abstraction_bounds.json`` pins the bounds of the families listed
+there (hanoi1op, gripper3ops: the families the automatic search misses), as
+learner-strips' benchmark records pin its hyperparameters; the others keep the search.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing
 import re
 import resource
 import subprocess
@@ -24,7 +30,10 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from bop_core.abstraction.solver import ASPAbstractionSolver
+from bop_core.abstraction.types import AbstractionBounds
 from bop_core.graph.io import read_graph
 from bop_core.planning.state_space import forklift_state_graph
 
@@ -42,7 +51,75 @@ def families(directory: Path) -> dict[str, list]:
 
 
 def peak_mib() -> float:
+    """Peak resident memory of this process (MiB; each family runs in its own process)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def read_bounds_records(path: Path) -> dict[str, dict]:
+    """Per-family pinned bounds, as learner-strips' benchmark records: a JSON object
+    ``{family: {"bounds": {AbstractionBounds fields}, "effective_adds": bool}}``.
+    Raises SystemExit naming the file, the family and the field that is wrong."""
+    try:
+        records = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SystemExit(f"{path}: cannot read the bounds records: {exc}") from exc
+    if not isinstance(records, dict):
+        raise SystemExit(f"{path}: expected a JSON object of family -> record")
+    out = {}
+    for family, record in records.items():
+        if not isinstance(record, dict) or set(record) - {"bounds", "effective_adds"}:
+            raise SystemExit(f"{path}: family {family!r}: a record has the keys 'bounds' "
+                             f"and 'effective_adds' only, got {record!r}")
+        try:
+            bounds = AbstractionBounds(**record.get("bounds", {}))
+        except (TypeError, ValidationError) as exc:
+            raise SystemExit(f"{path}: family {family!r}: bad bounds: {exc}") from exc
+        adds = record.get("effective_adds", False)
+        if not isinstance(adds, bool):
+            raise SystemExit(f"{path}: family {family!r}: effective_adds must be true or "
+                             f"false, got {adds!r}")
+        out[family] = {"bounds": bounds, "effective_adds": adds}
+    return out
+
+
+def run_family(graphs: list, args: argparse.Namespace, record: dict | None) -> int:
+    """Learn on the smallest graph, verify on the others; print one row per graph.
+    Returns the number of failures (0 or 1)."""
+    solver = ASPAbstractionSolver(threads=args.threads,
+                                  cegar_from_arity=args.cegar_from_arity,
+                                  param_symmetry=args.param_symmetry,
+                                  effective_adds=(args.effective_adds or
+                                                  bool(record and record["effective_adds"])),
+                                  **({} if args.check_graph_ratio is None else
+                                     {"check_graph_ratio": args.check_graph_ratio}))
+    start = time.perf_counter()
+
+    def trace(message: str) -> None:
+        print(f"  [{time.perf_counter() - start:7.2f} s] {message}", flush=True)
+
+    try:
+        # the benchmark graphs are full state spaces: no partial fallback
+        ab = solver.solve([graphs[0]], record["bounds"] if record else None,
+                          verify_graphs=graphs[1:], time_limit_s=args.time_limit,
+                          assume_complete=True, progress=trace if args.verbose else None)
+    except Exception as exc:  # report and go on with the next family
+        print(f"{graphs[0].name:<18}{len(graphs[0].nodes):>6}{len(graphs[0].edges):>6}  "
+              f"FAILED: {str(exc)[:200]}", flush=True)
+        return 1
+    total = time.perf_counter() - start
+    st = ab.stats
+    arities = ",".join(str(len(a.parameters)) for a in ab.domain.actions)
+    for g in graphs:
+        role = "learn" if g.name in st["learned_on"] else "verify"
+        objs = len(st["graph_objects"].get(g.name, []))
+        print(f"{g.name:<18}{len(g.nodes):>6}{len(g.edges):>6}  {role:<8}{objs:>8}"
+              f"{len(ab.domain.predicates):>6}{arities:>9}  {st['first_model_s']:>8.2f}"
+              f"{st['best_model_s']:>8.2f}{total:>8.2f}{peak_mib():>9.0f}  yes", flush=True)
+    return 0
+
+
+def _child(graphs: list, args: argparse.Namespace, record: dict | None) -> None:
+    sys.exit(run_family(graphs, args, record))
 
 
 def main() -> int:
@@ -66,52 +143,42 @@ def main() -> int:
     parser.add_argument("--effective-adds", action="store_true",
                         help="learn only models whose ground add effects are false before "
                              "every observed transition (strips.lp; default: off)")
+    parser.add_argument("--bounds", type=Path, default=None,
+                        help="JSON records of pinned bounds per family (the learner-strips "
+                             "practice; e.g. benchmarks/abstraction_bounds.json): those "
+                             "families are solved with them instead of the automatic search")
     parser.add_argument("--verbose", action="store_true",
                         help="print the solver's search trace (tiers, grounding, solving "
                              "seconds, refutations), to see where the time goes")
     args = parser.parse_args()
+    records = read_bounds_records(args.bounds) if args.bounds else {}
     fams = families(args.graphs) if args.graphs.exists() else {}
+    unknown = sorted(set(records) - {"forklift", *fams})
+    if unknown:
+        raise SystemExit(f"{args.bounds}: families {unknown} are not among "
+                         f"{['forklift', *fams]}")
     forklift, _ = forklift_state_graph()
     forklift.name = "forklift_2p2l"
     fams = {"forklift": [forklift], **fams}
     header = (f"{'graph':<18}{'nodes':>6}{'edges':>6}  {'role':<8}{'objects':>8}{'preds':>6}"
               f"{'arities':>9}  {'first s':>8}{'best s':>8}{'total s':>8}{'peak MiB':>9}  ok")
     print(header)
-    print("-" * len(header))
+    print("-" * len(header), flush=True)
     failures = 0
+    fork = multiprocessing.get_context("fork")
     for family, graphs in fams.items():
         if args.only and not re.search(args.only, family):
             continue
-        solver = ASPAbstractionSolver(threads=args.threads,
-                                      cegar_from_arity=args.cegar_from_arity,
-                                      param_symmetry=args.param_symmetry,
-                                      effective_adds=args.effective_adds,
-                                      **({} if args.check_graph_ratio is None else
-                                         {"check_graph_ratio": args.check_graph_ratio}))
-        start = time.perf_counter()
-
-        def trace(message: str, start: float = start) -> None:
-            print(f"  [{time.perf_counter() - start:7.2f} s] {message}", flush=True)
-
-        try:
-            # the benchmark graphs are full state spaces: no partial fallback
-            ab = solver.solve([graphs[0]], verify_graphs=graphs[1:],
-                              time_limit_s=args.time_limit, assume_complete=True,
-                              progress=trace if args.verbose else None)
-        except Exception as exc:  # report and go on with the next family
-            failures += 1
-            print(f"{graphs[0].name:<18}{len(graphs[0].nodes):>6}{len(graphs[0].edges):>6}  "
-                  f"FAILED: {str(exc)[:200]}")
-            continue
-        total = time.perf_counter() - start
-        st = ab.stats
-        arities = ",".join(str(len(a.parameters)) for a in ab.domain.actions)
-        for g in graphs:
-            role = "learn" if g.name in st["learned_on"] else "verify"
-            objs = len(st["graph_objects"].get(g.name, []))
-            print(f"{g.name:<18}{len(g.nodes):>6}{len(g.edges):>6}  {role:<8}{objs:>8}"
-                  f"{len(ab.domain.predicates):>6}{arities:>9}  {st['first_model_s']:>8.2f}"
-                  f"{st['best_model_s']:>8.2f}{total:>8.2f}{peak_mib():>9.0f}  yes")
+        record = records.get(family)
+        if record is not None:
+            print(f"  ({family}: pinned bounds {record['bounds'].model_dump(exclude_none=True)}"
+                  f"{', effective adds' if record['effective_adds'] else ''}, from "
+                  f"{args.bounds})", flush=True)
+        # one process per family: its peak memory is its own, not the largest so far
+        child = fork.Process(target=_child, args=(graphs, args, record))
+        child.start()
+        child.join()
+        failures += child.exitcode != 0
     # planning the 8-operator task, process start included
     with tempfile.TemporaryDirectory() as tmp:
         from importlib import resources
