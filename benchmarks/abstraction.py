@@ -8,7 +8,7 @@ peak memory. Also times planning the paper's 8-operator forklift task (including
 start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
-        [--only REGEX] [--threads 1] [--cegar-from-arity K] [--param-symmetry]
+        [--only REGEX] [--threads 1] [--workers 1] [--cegar-from-arity K] [--param-symmetry]
         [--check-graph-ratio R] [--effective-adds] [--bounds RECORDS.json] [--verbose]
 
 ``--bounds benchmarks/abstraction_bounds.json`` pins the bounds of the families listed
@@ -51,8 +51,11 @@ def families(directory: Path) -> dict[str, list]:
 
 
 def peak_mib() -> float:
-    """Peak resident memory of this process (MiB; each family runs in its own process)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    """Peak resident memory (MiB) of the largest of this process and its finished tier
+    workers (each family runs in its own process; with ``--workers N`` up to N workers
+    hold programs at once, so the family's total can be up to N times this)."""
+    return max(resource.getrusage(who).ru_maxrss
+               for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024
 
 
 def read_bounds_records(path: Path) -> dict[str, dict]:
@@ -85,7 +88,7 @@ def read_bounds_records(path: Path) -> dict[str, dict]:
 def run_family(graphs: list, args: argparse.Namespace, record: dict | None) -> int:
     """Learn on the smallest graph, verify on the others; print one row per graph.
     Returns the number of failures (0 or 1)."""
-    solver = ASPAbstractionSolver(threads=args.threads,
+    solver = ASPAbstractionSolver(threads=args.threads, workers=args.workers,
                                   cegar_from_arity=args.cegar_from_arity,
                                   param_symmetry=args.param_symmetry,
                                   effective_adds=(args.effective_adds or
@@ -130,6 +133,9 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1,
                         help="clingo threads per solve (default 1: on a shared 2-core machine "
                              "a second thread mostly competes for the same core)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="worker processes that solve tiers at once (tier_pool.py; "
+                             "default 1: in this process)")
     parser.add_argument("--cegar-from-arity", type=int, default=None,
                         help="search tiers with a label of at least this many parameters by "
                              "proposing schemas on a ball of the leading graph and checking "

@@ -1,6 +1,7 @@
 """A stand-in for the solver's grounded tiers in tests of the abstraction tier schedule.
 
-:class:`FakeTiers` replaces ``clingo_call.GroundedProgram`` inside ``solver.py``: every
+:class:`FakeTiers` replaces ``clingo_call.GroundedProgram`` where the search's tiers are
+built (``tier_pool.py``, in this process with one worker): every
 tier is told apart by its predicate bound (the ``pslot(1..p)`` fact), each solve call is
 recorded as ``(predicates, call_time_s)`` and answered by a function of the two, so a
 test can say which tiers are unsatisfiable, hard (time out) or have a model, and then
@@ -13,7 +14,7 @@ import re
 from collections.abc import Callable, Sequence
 from types import SimpleNamespace
 
-from bop_core.abstraction import solver as solver_module
+from bop_core.abstraction import tier_pool
 from bop_core.abstraction.clingo_call import CallOutcome
 from bop_core.abstraction.solver import ASPAbstractionSolver, SearchConfig
 from bop_core.abstraction.types import AbstractionBounds
@@ -61,7 +62,7 @@ class FakeTiers:
                 return fake.answer(self.predicates, call_time_s)
 
         monkeypatch.setattr(solver, "_configs", lambda *a, **k: list(configs))
-        monkeypatch.setattr(solver_module, "GroundedProgram", Program)
+        monkeypatch.setattr(tier_pool, "GroundedProgram", Program)
         self.calls = []
         solver._balls, solver._refuted, solver._hints = {}, {}, {}
         graph = TransitionGraph(name="g", labels=["a"])

@@ -63,9 +63,9 @@ from bop_core.abstraction.asp_program import (
     pddl_identifier,
     predicate_slots,
 )
-from bop_core.abstraction.cegar import CegarProgram
-from bop_core.abstraction.clingo_call import CallOutcome, GroundedProgram, run_clingo
+from bop_core.abstraction.clingo_call import CallOutcome, run_clingo
 from bop_core.abstraction.hints import EntityHints, hint_facts
+from bop_core.abstraction.tier_pool import SolveCall, TierRecipe, tier_pool
 from bop_core.abstraction.types import Abstraction, AbstractionBounds
 from bop_core.abstraction.verify import verify_abstraction
 from bop_core.errors import AbstractionError
@@ -315,7 +315,10 @@ class ASPAbstractionSolver:
     """Learn a lifted STRIPS domain from labelled graphs with clingo (an AbstractionSolver).
 
     ``call_time_s``: time for one configuration to find a first model (or be refuted);
-    ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads;
+    ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads
+    (default 2, or 1 per worker with several ``workers``); ``workers``: processes that
+    solve tiers at once (:mod:`~bop_core.abstraction.tier_pool`; 1: tiers are solved one
+    at a time in this process);
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
     atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
     about 3 GiB here); ``budget_growth``: factor by which the cost budget of the tier
@@ -354,17 +357,20 @@ class ASPAbstractionSolver:
     name = "asp"
 
     def __init__(self, call_time_s: float = 5.0, optimize_time_s: float = 4.0,
-                 threads: int = 2, max_objects: int = 14, max_predicates: int = 7,
+                 threads: int | None = None, max_objects: int = 14, max_predicates: int = 7,
                  max_action_arity: int = 3, domain_name: str = "learned",
                  max_ground_size: float = 6e5, budget_growth: float = 4.0,
                  max_split_labels: int = 3, split_from_arity: int = 3,
                  extra_objects: int = 1, defer_passes: int = 2,
                  cegar_from_arity: int | None = None, cegar_radius: int = 1,
                  param_symmetry: bool = False, check_graph_ratio: float = 4.0,
-                 effective_adds: bool = False):
+                 effective_adds: bool = False, workers: int = 1):
+        if workers < 1:
+            raise ValueError(f"workers must be at least 1, got {workers}")
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
-        self.threads = threads
+        # (two clingo threads in this process; one per worker when there are several)
+        self.threads = threads if threads is not None else (2 if workers == 1 else 1)
         self.max_objects = max_objects
         self.max_predicates = max_predicates
         self.max_action_arity = max_action_arity
@@ -380,6 +386,7 @@ class ASPAbstractionSolver:
         self.param_symmetry = param_symmetry
         self.check_graph_ratio = check_graph_ratio
         self.effective_adds = effective_adds
+        self.workers = workers
         self._check_graphs: list[TransitionGraph] = []
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
@@ -816,7 +823,8 @@ class ASPAbstractionSolver:
             say(tried[-1])
         # grounded tiers that ran out of time, kept for the next pass to resume (learnt
         # nogoods and all) while their estimated size fits twice max_ground_size
-        grounded: dict[SearchConfig, tuple[GroundedProgram, float]] = {}
+        # (tier -> the worker that holds its program, its estimated size)
+        grounded: dict[SearchConfig, tuple[int, float]] = {}
         # iterative deepening over a cost budget: pass j tries the maximal tiers of cost
         # <= budget_j (budget growing by budget_growth per pass from the cheapest tier's,
         # so few wide passes instead of many narrow ones) plus the timed-out tiers
@@ -833,146 +841,122 @@ class ASPAbstractionSolver:
                                   or self._implied(retry, refuted)
                                   or object_cap is not None and retry.objects > object_cap):
             retry = None
-        hard_passes = 0  # passes in which some call ran out of time
-        while True:
-            frontier = self._frontier(configs, budget, refuted)
-            todo = sorted(set(frontier) | {c for c in grounded if c not in refuted
-                                           and not self._implied(c, refuted)},
-                          key=lambda c: (cost_of[c], c.objects, c.predicates))
-            if retry is not None:
-                # the tier of the model refuted with this leading graph goes first, once:
-                # on the wider learning set it is refuted or gives a model that fits the
-                # refuting graph's neighbourhood too (blocks3ops: a model of the 13-node
-                # ball's tier, refuted, and then the right one with the 49-node ball)
-                todo = [retry] + [c for c in todo if c != retry]
-                first_try, retry = retry, None
-            if not todo and budget >= top:
-                break
-            # the call time doubles with every pass in which a tier ran out of time, not
-            # with every pass: the cheap passes that refute all their tiers in fractions
-            # of a second would otherwise leave a pass of hard tiers 40 s per tier
-            # (blocks4ops_3 leading: its fifth pass held four hard tiers for 50 s
-            # before the pass with the easy 5-predicate tier came)
-            call_time = self.call_time_s * 2.0 ** (hard_passes - 2)
-            hard = False
-            budget *= self.budget_growth
-            # rounds inside the pass: every tier first gets a short slice, then the
-            # timed-out ones (still grounded) are resumed with doubling slices until each
-            # had call_time; so a hard tier ranked cheap delays the others by one slice
-            # per round, not by a whole call_time (solve times are heavy-tailed)
-            spent: dict[SearchConfig, float] = {}
-            slice_s = min(call_time, self.call_time_s / 4)
-            queue = todo
-            while queue:
-                again: list[SearchConfig] = []
-                for config in queue:
-                    if config in refuted or self._implied(config, refuted):
-                        continue
-                    remaining = None if deadline is None else deadline - time.perf_counter()
-                    if remaining is not None and remaining <= 0.5:
-                        self._timed_out = True
-                        tried.append(f"{mode}: stopped before {config} (time limit)")
+        # the grounded programs live in the pool's workers (tier_pool.py); closing it
+        # stops a worker still solving when a model is found or the time is up
+        with tier_pool(self.workers) as pool:
+            hard_passes = 0  # passes in which some call ran out of time
+            while True:
+                frontier = self._frontier(configs, budget, refuted)
+                todo = sorted(set(frontier) | {c for c in grounded if c not in refuted
+                                               and not self._implied(c, refuted)},
+                              key=lambda c: (cost_of[c], c.objects, c.predicates))
+                if retry is not None:
+                    # the tier of the model refuted with this leading graph goes first, once:
+                    # on the wider learning set it is refuted or gives a model that fits the
+                    # refuting graph's neighbourhood too (blocks3ops: a model of the 13-node
+                    # ball's tier, refuted, and then the right one with the 49-node ball)
+                    todo = [retry] + [c for c in todo if c != retry]
+                    first_try, retry = retry, None
+                if not todo and budget >= top:
+                    break
+                # the call time doubles with every pass in which a tier ran out of time, not
+                # with every pass: the cheap passes that refute all their tiers in fractions
+                # of a second would otherwise leave a pass of hard tiers 40 s per tier
+                # (blocks4ops_3 leading: its fifth pass held four hard tiers for 50 s
+                # before the pass with the easy 5-predicate tier came)
+                call_time = self.call_time_s * 2.0 ** (hard_passes - 2)
+                hard = False
+                budget *= self.budget_growth
+                # rounds inside the pass: every tier first gets a short slice, then the
+                # timed-out ones (still grounded) are resumed with doubling slices until each
+                # had call_time; so a hard tier ranked cheap delays the others by one slice
+                # per round, not by a whole call_time (solve times are heavy-tailed)
+                spent: dict[SearchConfig, float] = {}
+                slice_s = min(call_time, self.call_time_s / 4)
+                queue = todo
+                while queue:
+                    again: list[SearchConfig] = []
+                    # the round's tiers not yet handed to a worker, in order; a tier whose
+                    # program a worker keeps goes to that worker (resumed), any other tier to
+                    # the first idle one; with one worker this is the sequential order
+                    waiting = list(queue)
+                    running: dict[int, tuple[bool, float]] = {}  # worker -> (resumed, size)
+                    while waiting or running:
+                        for worker in pool.idle():
+                            config = self._next_tier(waiting, worker, grounded, refuted)
+                            if config is None:
+                                continue
+                            remaining = None if deadline is None \
+                                else deadline - time.perf_counter()
+                            if remaining is not None and remaining <= 0.5:
+                                self._timed_out = True
+                                tried.append(f"{mode}: stopped before {config} (time limit)")
+                                say(tried[-1])
+                                return None, {}
+                            limit = min(slice_s, call_time - spent.get(config, 0.0))
+                            if config == first_try:
+                                # the retried tier's one long slice (blocks3ops' right tier on
+                                # the 49-node ball: a first model after 2.4 to 9 s)
+                                limit = 2 * self.call_time_s
+                                first_try = None
+                            limit = limit if remaining is None else min(limit, remaining)
+                            # the optimisation of a found model ends with the time limit too
+                            optimize, total = self.optimize_time_s, remaining
+                            if len(configs) == 1 and remaining is not None:
+                                # one tier (e.g. pinned by hints): no restarts, and the time
+                                # left optimises the model (sparse partial graphs need it)
+                                limit = optimize = total = remaining
+                            resumed = config in grounded
+                            say(f"{mode}: {'resuming' if resumed else 'trying'} {config} for up "
+                                f"to {limit:.0f} s" + (f" (worker {worker})" if pool.size > 1
+                                                       else ""))
+                            if resumed:
+                                recipe, (_, size) = None, grounded.pop(config)
+                            else:
+                                recipe, size = self._tier_recipe(config, learning, labels, bounds,
+                                                                 complete, label_ids, label_edges,
+                                                                 mode, say)
+                            running[worker] = (resumed, size)
+                            pool.submit(worker, config, recipe,
+                                        SolveCall(tuple(labels), limit, optimize,
+                                                  self.domain_name, total))
+                        if not running:
+                            break  # every waiting tier was refuted meanwhile
+                        worker, config, out = pool.collect()
+                        resumed, size = running.pop(worker)
+                        spent[config] = spent.get(config, 0.0) + out.seconds
+                        how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
+                        tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s {how}")
                         say(tried[-1])
-                        return None, {}
-                    programs = bound_facts(labels, config.predicates,
-                                           config.predicate_arity(bounds.max_predicate_arity),
-                                           config.action_arity, config.label_arities)
-                    for i, g in enumerate(learning, start=1):
-                        rng = (config.objects, config.objects) if bounds.num_objects else \
-                            (1, config.objects + (0 if i == 1 else self.extra_objects))
-                        complete_nodes = (self._balls[g.name][1] if g.name in self._balls
-                                          else None) if complete else set()
-                        graph_hints = self._graph_hints(g.name)
-                        if graph_hints is not None:
-                            rng = (len(graph_hints.entities), len(graph_hints.entities))
-                            programs += hint_facts(i, graph_hints, label_ids)
-                        degrees = self._ball_degrees.get(g.name, {}) if complete else {}
-                        programs += graph_facts(GraphFacts(g, i, complete_nodes, rng, degrees),
-                                                label_ids)
-                    if bounds.max_static_predicates is not None:
-                        programs.append(f":- #count {{ P : static(P) }} > "
-                                        f"{bounds.max_static_predicates}.")
-                    if self.param_symmetry:
-                        programs.append("param_symmetry.")
-                    programs += self._model_class_facts()
-                    limit = min(slice_s, call_time - spent.get(config, 0.0))
-                    if config == first_try:
-                        # the retried tier's one long slice (blocks3ops' right tier on
-                        # the 49-node ball: a first model after 2.4 to 9 s)
-                        limit = 2 * self.call_time_s
-                        first_try = None
-                    limit = limit if remaining is None else min(limit, remaining)
-                    # the optimisation of a found model ends with the time limit too
-                    optimize, total = self.optimize_time_s, remaining
-                    if len(configs) == 1 and remaining is not None:
-                        # one tier (e.g. pinned by hints): no restarts, and the time left
-                        # optimises the model (sparse partial graphs need it)
-                        limit = optimize = total = remaining
-                    resumed = config in grounded
-                    say(f"{mode}: {'resuming' if resumed else 'trying'} {config} for up to "
-                        f"{limit:.0f} s")
-                    if resumed:
-                        program, size = grounded.pop(config)
-                    elif complete and self._check_graphs:
-                        program = self._checking_program(config, learning, label_ids,
-                                                         programs)
-                    elif self._use_cegar(config, learning, complete):
-                        proposer = self._proposer_programs(config, learning[0], labels, bounds,
-                                                           label_ids)
-                        program = CegarProgram(proposer, programs, self.threads)
-                        say(f"{mode}: {config}: schemas proposed on the "
-                            f"{self.cegar_radius}-step ball of {learning[0].name}, checked on "
-                            "the learning graphs")
-                    else:
-                        program = GroundedProgram(programs, [encoding_path("strips.lp")],
-                                                  self.threads)
-                    if not resumed:
-                        size = grounding_estimate(sum(len(g.edges) for g in learning), config,
-                                                  config.predicate_arity(
-                                                      bounds.max_predicate_arity),
-                                                  nodes=sum(len(g.nodes) for g in learning),
-                                                  label_edges=label_edges)
-                        # a checking tier's checker grounds each refuting graph as well
-                        wider = SearchConfig(config.objects + self.extra_objects,
-                                             config.predicates, config.action_arity,
-                                             config.label_arities)
-                        for g in self._check_graphs if complete else ():
-                            size += grounding_estimate(
-                                len(g.edges), wider,
-                                config.predicate_arity(bounds.max_predicate_arity),
-                                nodes=len(g.nodes))
-                    out = program.solve(labels, limit, optimize, self.domain_name, total_s=total)
-                    spent[config] = spent.get(config, 0.0) + out.seconds
-                    how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
-                    tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s {how}")
-                    say(tried[-1])
-                    hard = hard or out.status == "unknown"
-                    if out.status == "unknown" and \
-                            sum(v for _, v in grounded.values()) + size <= 2 * self.max_ground_size:
-                        grounded[config] = (program, size)
-                        if spent[config] < call_time - 0.1:
-                            again.append(config)  # resumed later in this pass
-                    del program
-                    if out.status == "unsat":
-                        refuted.add(config)
-                        for other in [c for c in grounded if self._implied(c, refuted)]:
-                            del grounded[other]
-                    elif out.status == "sat":
-                        self._name_objects(out.model, learning)
-                        stats = {"complete": complete, "config": config.__dict__,
-                                 "first_model_s": round(out.first_model_s or 0.0, 3),
-                                 "best_model_s": round(out.best_model_s or 0.0, 3),
-                                 "optimum_proven": out.optimum_proven, "cost": out.model.cost,
-                                 "unobserved_transitions": out.model.unobserved,
-                                 "ground_s": round(out.ground_s, 3)}
-                        return out.model, stats
-                queue, slice_s = again, slice_s * 2
-            hard_passes += hard
-        return None, {}
+                        hard = hard or out.status == "unknown"
+                        if out.status == "unknown" and not self._implied(config, refuted) and \
+                                sum(v for _, v in grounded.values()) + size <= \
+                                2 * self.max_ground_size:
+                            grounded[config] = (worker, size)
+                            if spent[config] < call_time - 0.1:
+                                again.append(config)  # resumed later in this pass
+                        else:
+                            pool.drop(worker, config)
+                        if out.status == "unsat":
+                            refuted.add(config)
+                            for other in [c for c in grounded if self._implied(c, refuted)]:
+                                pool.drop(grounded.pop(other)[0], other)
+                        elif out.status == "sat":
+                            self._name_objects(out.model, learning)
+                            stats = {"complete": complete, "config": config.__dict__,
+                                     "first_model_s": round(out.first_model_s or 0.0, 3),
+                                     "best_model_s": round(out.best_model_s or 0.0, 3),
+                                     "optimum_proven": out.optimum_proven, "cost": out.model.cost,
+                                     "unobserved_transitions": out.model.unobserved,
+                                     "ground_s": round(out.ground_s, 3)}
+                            return out.model, stats
+                    queue, slice_s = again, slice_s * 2
+                hard_passes += hard
+            return None, {}
 
     def _checking_program(self, config: SearchConfig, learning: list[TransitionGraph],
                           label_ids: Mapping[str, int], programs: list[str]
-                          ) -> CegarProgram:
+                          ) -> TierRecipe:
         """A tier searched once a larger graph has refuted a model (``_check_graphs``):
         the joint program of the learning graphs proposes schemas, and a checker over the
         learning graphs and all of every refuting graph (up to ``extra_objects`` more
@@ -983,7 +967,67 @@ class ASPAbstractionSolver:
         for i, g in enumerate(self._check_graphs, start=len(learning) + 1):
             rng = (1, config.objects + self.extra_objects)
             checks += graph_facts(GraphFacts(g, i, None, rng), dict(label_ids))
-        return CegarProgram(programs, programs + checks, self.threads)
+        return TierRecipe("cegar", tuple(programs), tuple(programs + checks), self.threads)
+
+    def _next_tier(self, waiting: list[SearchConfig], worker: int,
+                   grounded: Mapping[SearchConfig, tuple[int, float]],
+                   refuted: set[SearchConfig]) -> SearchConfig | None:
+        """Take from ``waiting`` the first tier ``worker`` can solve: not refuted (those
+        are removed), and either held by ``worker`` (resumed) or held by no worker."""
+        for config in list(waiting):
+            if config in refuted or self._implied(config, refuted):
+                waiting.remove(config)
+                continue
+            owner = grounded.get(config, (worker, 0.0))[0]
+            if owner == worker:
+                waiting.remove(config)
+                return config
+        return None
+
+    def _tier_recipe(self, config: SearchConfig, learning: list[TransitionGraph],
+                     labels: list[str], bounds: AbstractionBounds, complete: bool,
+                     label_ids: Mapping[str, int], label_edges: Sequence[int], mode: str,
+                     say: Progress) -> tuple[TierRecipe, float]:
+        """The program of a tier (joint, CEGAR, or checking once a larger graph refuted a
+        model) and its estimated ground size (the memory bound of kept programs)."""
+        programs = bound_facts(labels, config.predicates,
+                               config.predicate_arity(bounds.max_predicate_arity),
+                               config.action_arity, config.label_arities)
+        for i, g in enumerate(learning, start=1):
+            rng = (config.objects, config.objects) if bounds.num_objects else \
+                (1, config.objects + (0 if i == 1 else self.extra_objects))
+            complete_nodes = (self._balls[g.name][1] if g.name in self._balls
+                              else None) if complete else set()
+            graph_hints = self._graph_hints(g.name)
+            if graph_hints is not None:
+                rng = (len(graph_hints.entities), len(graph_hints.entities))
+                programs += hint_facts(i, graph_hints, label_ids)
+            degrees = self._ball_degrees.get(g.name, {}) if complete else {}
+            programs += graph_facts(GraphFacts(g, i, complete_nodes, rng, degrees), label_ids)
+        if bounds.max_static_predicates is not None:
+            programs.append(f":- #count {{ P : static(P) }} > {bounds.max_static_predicates}.")
+        if self.param_symmetry:
+            programs.append("param_symmetry.")
+        programs += self._model_class_facts()
+        if complete and self._check_graphs:
+            recipe = self._checking_program(config, learning, label_ids, programs)
+        elif self._use_cegar(config, learning, complete):
+            proposer = self._proposer_programs(config, learning[0], labels, bounds, label_ids)
+            recipe = TierRecipe("cegar", tuple(proposer), tuple(programs), self.threads)
+            say(f"{mode}: {config}: schemas proposed on the {self.cegar_radius}-step ball "
+                f"of {learning[0].name}, checked on the learning graphs")
+        else:
+            recipe = TierRecipe("joint", tuple(programs), threads=self.threads)
+        arity = config.predicate_arity(bounds.max_predicate_arity)
+        size = grounding_estimate(sum(len(g.edges) for g in learning), config, arity,
+                                  nodes=sum(len(g.nodes) for g in learning),
+                                  label_edges=label_edges)
+        # a checking tier's checker grounds each refuting graph as well
+        wider = SearchConfig(config.objects + self.extra_objects, config.predicates,
+                             config.action_arity, config.label_arities)
+        for g in self._check_graphs if complete else ():
+            size += grounding_estimate(len(g.edges), wider, arity, nodes=len(g.nodes))
+        return recipe, size
 
     def _use_cegar(self, config: SearchConfig, learning: Sequence[TransitionGraph],
                    complete: bool) -> bool:

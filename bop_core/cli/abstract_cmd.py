@@ -55,14 +55,18 @@ def _progress(quiet: bool):
                    "observed transition (every effect is a change; faster on hard "
                    "arity-3 tiers, see strips.lp). Passed to the backend as "
                    "effective_adds=True.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Worker processes that solve tiers of the bounds search at once (one "
+                   "clingo thread each; about one per core). Passed to the backend as "
+                   "workers=N when N > 1.")
 @click.option("--solver", default="asp", show_default=True,
               help="AbstractionSolver backend name (see `bop plugins`).")
 @click.option("--verify", "verify_again", is_flag=True,
               help="Also print the independent verifier's verdict per graph.")
 @click.option("--quiet", is_flag=True, help="No progress output.")
 def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, max_predicates,
-             max_predicate_arity, max_action_arity, max_static, effective_adds, solver,
-             verify_again, quiet):
+             max_predicate_arity, max_action_arity, max_static, effective_adds, workers,
+             solver, verify_again, quiet):
     """Learn the simplest STRIPS domain whose grounding regenerates GRAPH_FILES (.lp/.json)."""
     from bop_core.abstraction.artifacts import write_abstraction
     from bop_core.abstraction.types import AbstractionBounds
@@ -75,8 +79,10 @@ def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, m
                                max_predicate_arity=max_predicate_arity,
                                max_action_arity=max_action_arity, num_objects=objects,
                                max_static_predicates=max_static)
-    backend = load_backend("abstraction_solver", solver,
-                           **({"effective_adds": True} if effective_adds else {}))
+    options = {"effective_adds": True} if effective_adds else {}
+    if workers > 1:
+        options["workers"] = workers
+    backend = load_backend("abstraction_solver", solver, **options)
     kwargs = {"verify_graphs": checks, "assume_complete": None if partial is None else not partial}
     try:
         result = backend.solve(graphs, bounds, time_limit, _progress(quiet), **kwargs)

@@ -1,0 +1,134 @@
+"""Tier workers (``bop_core/abstraction/tier_pool.py``): the abstraction search solves
+tiers in worker processes, resumes a tier on the worker that holds its grounded program,
+and reports a worker's failure with the tier named. The search with two workers learns
+a model the independent verifier accepts, the same as the search in this process.
+The graphs are grid walks generated from ``bop_core/planning/domains/grid.pddl``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bop_core.abstraction.asp_program import GraphFacts, bound_facts, graph_facts
+from bop_core.abstraction.solver import ASPAbstractionSolver, SearchConfig
+from bop_core.abstraction.tier_pool import InlinePool, ProcessPool, SolveCall, TierRecipe
+from bop_core.abstraction.verify import verify_abstraction
+from bop_core.errors import AbstractionError
+from bop_core.planning.model import Atom
+from bop_core.planning.pddl_io import read_domain
+from bop_core.planning.state_space import reachable_state_graph
+
+GRID = Path(__file__).resolve().parents[1] / "bop_core" / "planning" / "domains" / "grid.pddl"
+
+
+def _grid_walk(rows: int, cols: int, name: str):
+    """The state graph of an agent walking a ``rows`` x ``cols`` grid from cell 1-1."""
+    cells = [f"c{i}-{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
+    init = [Atom("agent-at", ("c1-1",))]
+    for i in range(1, rows + 1):
+        for j in range(1, cols + 1):
+            for di, dj in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+                if 1 <= i + di <= rows and 1 <= j + dj <= cols:
+                    init.append(Atom("adjacent", (f"c{i}-{j}", f"c{i + di}-{j + dj}")))
+    graph, _ = reachable_state_graph(read_domain(GRID), cells, init, name=name)
+    return graph
+
+
+def _tier(graph, objects: int, predicates: int, arity: int) -> TierRecipe:
+    labels = sorted({e.label for e in graph.edges})
+    ids = {lab: k for k, lab in enumerate(labels, start=1)}
+    facts = bound_facts(labels, predicates, 2, arity)
+    facts += graph_facts(GraphFacts(graph, 1, None, (1, objects)), ids)
+    return TierRecipe("joint", tuple(facts))
+
+
+def _call(graph, limit: float = 30.0) -> SolveCall:
+    return SolveCall(tuple(sorted({e.label for e in graph.edges})), limit, 1.0, "t")
+
+
+def test_two_workers_solve_two_tiers_and_keep_their_programs():
+    walk = _grid_walk(2, 2, "walk4")
+    with ProcessPool(2) as pool:
+        assert pool.idle() == [0, 1]
+        # a tier too small for the walk (refuted) and one with its model
+        pool.submit(0, "small", _tier(walk, 1, 1, 1), _call(walk))
+        pool.submit(1, "right", _tier(walk, 4, 2, 2), _call(walk))
+        assert pool.idle() == []
+        outcomes = {}
+        for _ in range(2):
+            worker, key, outcome = pool.collect()
+            outcomes[key] = (worker, outcome.status)
+        assert outcomes == {"small": (0, "unsat"), "right": (1, "sat")}
+        # worker 1 still holds the grounded tier: resuming it needs no recipe
+        pool.submit(1, "right", None, _call(walk))
+        worker, key, outcome = pool.collect()
+        assert (worker, key, outcome.status) == (1, "right", "sat")
+        pool.drop(1, "right")
+        # a dropped program is gone: resuming it is a worker error naming the tier
+        pool.submit(1, "right", None, _call(walk))
+        with pytest.raises(AbstractionError, match="tier worker 1 failed on right"):
+            pool.collect()
+
+
+def test_a_bad_recipe_is_reported_with_its_tier():
+    walk = _grid_walk(1, 2, "walk2")
+    with ProcessPool(1) as pool:
+        pool.submit(0, "odd", TierRecipe("nonsense", ()), _call(walk))
+        with pytest.raises(AbstractionError, match="unknown tier recipe kind 'nonsense'"):
+            pool.collect()
+    inline = InlinePool()
+    with pytest.raises(ValueError, match="unknown tier recipe kind"):
+        inline.submit(0, "odd", TierRecipe("nonsense", ()), _call(walk))
+
+
+def test_closing_stops_a_worker_that_is_still_solving():
+    walk = _grid_walk(3, 3, "walk9")
+    pool = ProcessPool(1)
+    # a large tier that will not finish within the test
+    pool.submit(0, "big", _tier(walk, 9, 7, 3), _call(walk, limit=300.0))
+    process = pool._processes[0]
+    pool.close()
+    assert not process.is_alive()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_search_with_workers_learns_a_verified_model(workers):
+    small, large = _grid_walk(1, 3, "walk3"), _grid_walk(2, 3, "walk6")
+    solver = ASPAbstractionSolver(threads=1, workers=workers)
+    lines: list[str] = []
+    out = solver.solve([small], verify_graphs=[large], time_limit_s=120,
+                       assume_complete=True, progress=lines.append)
+    for graph in (small, large):
+        objects = out.stats["graph_objects"][graph.name]
+        result = verify_abstraction(graph, out.domain, objects, out.node_states[graph.name])
+        assert result.ok, (graph.name, result.reason)
+    # the trace names the worker of each tier only when there are several
+    assert any("(worker 1)" in line for line in lines) is (workers == 2)
+    config = SearchConfig(**out.stats["config"])
+    assert config.objects >= 1 and config.action_arity >= 1
+
+
+def test_workers_must_be_positive():
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        ASPAbstractionSolver(workers=0)
+
+
+def test_bop_abstract_passes_workers_to_the_solver(tmp_path):
+    from click.testing import CliRunner
+
+    from bop_core.cli import cli
+    from bop_core.graph.io import write_graph_json
+
+    path = tmp_path / "walk3.json"
+    write_graph_json(_grid_walk(1, 3, "walk3"), path)
+    runner = CliRunner()
+    done = runner.invoke(cli, ["abstract", str(path), "--complete", "--workers", "2",
+                               "--out", str(tmp_path / "out")])
+    assert done.exit_code == 0, done.output
+    assert "(worker 1)" in done.output or "(worker 0)" in done.output
+    assert (tmp_path / "out" / "domain.pddl").is_file()
+    refused = runner.invoke(cli, ["abstract", str(path), "--workers", "0",
+                                  "--out", str(tmp_path / "bad")])
+    assert refused.exit_code == 2 and "--workers" in refused.output
