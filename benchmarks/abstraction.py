@@ -8,7 +8,8 @@ peak memory. Also times planning the paper's 8-operator forklift task (including
 start) with ``bop plan``.
 
     .venv/bin/python benchmarks/abstraction.py [--graphs DIR] [--time-limit 120]
-        [--only REGEX] [--threads 1] [--workers 1] [--cegar-from-arity K] [--param-symmetry]
+        [--only REGEX] [--threads 1] [--workers 1] [--conflicts-per-s R]
+        [--cegar-from-arity K] [--param-symmetry]
         [--check-graph-ratio R] [--effective-adds] [--bounds RECORDS.json] [--verbose]
 
 ``--bounds benchmarks/abstraction_bounds.json`` pins the bounds of the families listed
@@ -89,6 +90,7 @@ def run_family(graphs: list, args: argparse.Namespace, record: dict | None) -> i
     """Learn on the smallest graph, verify on the others; print one row per graph.
     Returns the number of failures (0 or 1)."""
     solver = ASPAbstractionSolver(threads=args.threads, workers=args.workers,
+                                  conflicts_per_s=args.conflicts_per_s,
                                   cegar_from_arity=args.cegar_from_arity,
                                   param_symmetry=args.param_symmetry,
                                   effective_adds=(args.effective_adds or
@@ -136,6 +138,10 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=1,
                         help="worker processes that solve tiers at once (tier_pool.py; "
                              "default 1: in this process)")
+    parser.add_argument("--conflicts-per-s", type=float, default=None,
+                        help="count the slices of joint tiers in clasp conflicts, this many "
+                             "per second, so the search takes the same path on hosts of "
+                             "different speeds (default: wall-clock slices)")
     parser.add_argument("--cegar-from-arity", type=int, default=None,
                         help="search tiers with a label of at least this many parameters by "
                              "proposing schemas on a ball of the leading graph and checking "

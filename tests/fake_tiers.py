@@ -57,7 +57,7 @@ class FakeTiers:
                 self.ground_s = 0.0
 
             def solve(self, labels, call_time_s, optimize_time_s, domain_name,
-                      total_s=None):
+                      total_s=None, conflicts=None, optimize_conflicts=None):
                 fake.calls.append((self.predicates, call_time_s))
                 return fake.answer(self.predicates, call_time_s)
 

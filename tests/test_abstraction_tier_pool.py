@@ -132,3 +132,63 @@ def test_bop_abstract_passes_workers_to_the_solver(tmp_path):
     refused = runner.invoke(cli, ["abstract", str(path), "--workers", "0",
                                   "--out", str(tmp_path / "bad")])
     assert refused.exit_code == 2 and "--workers" in refused.output
+
+
+def test_a_conflict_budget_ends_a_call_and_the_next_call_resumes():
+    from bop_core.abstraction.asp_program import encoding_path
+    from bop_core.abstraction.clingo_call import GroundedProgram
+
+    walk = _grid_walk(2, 3, "walk6")
+    recipe = _tier(walk, 6, 2, 2)
+    program = GroundedProgram(list(recipe.programs), [encoding_path("strips.lp")], 1)
+    labels = sorted({e.label for e in walk.edges})
+    first = program.solve(labels, 60.0, 1.0, "t", conflicts=1)
+    # (clasp checks the budget between conflicts, so a few more may be counted)
+    assert first.status == "unknown" and 1 <= first.conflicts <= 10
+    # resumed with no budget: it finishes (and counts its own conflicts only)
+    rest = program.solve(labels, 60.0, 1.0, "t")
+    assert rest.status == "sat" and program.conflicts == first.conflicts + rest.conflicts
+
+
+def _without_times(lines: list[str]) -> list[str]:
+    import re
+
+    return [re.sub(r"\d+\.\d+ s|up to \d+ s", "#", line) for line in lines]
+
+
+def test_conflict_budgets_make_the_search_repeatable():
+    # slices of a few conflicts each (0.005 s at 1000 per second): tiers run out of their
+    # slices and are resumed many times, at the same points in both runs
+    small, large = _grid_walk(1, 3, "walk3"), _grid_walk(2, 3, "walk6")
+    runs = []
+    for _ in range(2):
+        solver = ASPAbstractionSolver(threads=1, call_time_s=0.02, conflicts_per_s=1000)
+        out = solver.solve([small], verify_graphs=[large], time_limit_s=120,
+                           assume_complete=True)
+        runs.append((_without_times(out.stats["tried"]), out.domain))
+    # the slices did run out, many times (with wall-clock slices of 0.005 s: 3 times)
+    assert sum(": unknown in" in line for line in runs[0][0]) >= 20
+    assert runs[0] == runs[1]
+
+
+def test_bop_abstract_passes_conflicts_per_s_to_the_solver(tmp_path):
+    from click.testing import CliRunner
+
+    from bop_core.cli import cli
+    from bop_core.graph.io import write_graph_json
+
+    path = tmp_path / "walk3.json"
+    write_graph_json(_grid_walk(1, 3, "walk3"), path)
+    runner = CliRunner()
+    reports = []
+    for run in ("a", "b"):
+        done = runner.invoke(cli, ["abstract", str(path), "--complete", "--conflicts-per-s",
+                                   "1000", "--out", str(tmp_path / run), "--quiet"])
+        assert done.exit_code == 0, done.output
+        reports.append((tmp_path / run / "domain.pddl").read_text())
+    assert reports[0] == reports[1]
+    refused = runner.invoke(cli, ["abstract", str(path), "--conflicts-per-s", "0",
+                                  "--out", str(tmp_path / "bad")])
+    assert refused.exit_code == 2 and "--conflicts-per-s" in refused.output
+    assert ASPAbstractionSolver(conflicts_per_s=1000).threads == 1
+    assert ASPAbstractionSolver().threads == 2

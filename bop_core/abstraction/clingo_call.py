@@ -32,6 +32,7 @@ class CallOutcome:
     seconds: float = 0.0
     ground_s: float = 0.0
     drops: list[tuple[int, int, int, int]] = field(default_factory=list)
+    conflicts: int = 0  # clasp conflicts of this call (0: not counted)
 
 
 class GroundedProgram:
@@ -53,44 +54,56 @@ class GroundedProgram:
         self.control.ground([("base", [])])
         self.ground_s = time.perf_counter() - start
         self.solved_s = 0.0  # solving time spent on this program so far, all calls
+        self.conflicts = 0  # clasp conflicts of this program so far, all calls
 
     def solve(self, labels: Sequence[str], call_time_s: float, optimize_time_s: float,
-              domain_name: str, total_s: float | None = None) -> CallOutcome:
+              domain_name: str, total_s: float | None = None,
+              conflicts: int | None = None,
+              optimize_conflicts: int | None = None) -> CallOutcome:
         """Solve for up to ``call_time_s`` to a first model, then optimise for up to
         ``optimize_time_s`` after it, and in any case stop ``total_s`` after this call
-        began (when given). A call that ends "unknown" can be repeated: it resumes."""
+        began (when given). A call that ends "unknown" can be repeated: it resumes.
+
+        ``conflicts``: also stop after that many clasp conflicts, which ends the call at
+        the same point of the search on a fast host and a slow one (with one thread);
+        a model found within them is then optimised by a second solve of up to
+        ``optimize_conflicts`` conflicts (its better models replace the first call's).
+        The second solve restarts the optimisation, with everything learnt kept."""
         outcome = CallOutcome(status="unknown", ground_s=self.ground_s)
         best: dict = {}
         t0 = time.perf_counter()
+        before = self.conflicts
 
         def on_model(model: clingo.Model) -> None:
+            cost = list(model.cost)
+            if best and cost >= best["cost"]:  # (the second solve finds worse ones first)
+                return
             now = time.perf_counter() - t0
             if outcome.first_model_s is None:
                 outcome.first_model_s = now
             best["symbols"] = model.symbols(shown=True)
-            best["cost"] = list(model.cost)
+            best["cost"] = cost
             outcome.best_model_s = now
 
-        with self.control.solve(on_model=on_model, async_=True) as handle:
-            deadline = t0 + call_time_s
-            finished = False
-            while not finished:
-                now = time.perf_counter()
-                limit = deadline if outcome.first_model_s is None else min(
-                    deadline + optimize_time_s, t0 + outcome.first_model_s + optimize_time_s)
-                if total_s is not None:
-                    limit = min(limit, t0 + total_s)
-                if now >= limit:
-                    break
-                finished = handle.wait(min(0.05, limit - now))
-            if not finished:
-                handle.cancel()
-            result = handle.get()
+        def first_phase_limit() -> float:
+            if outcome.first_model_s is None:
+                return t0 + call_time_s
+            return min(t0 + call_time_s + optimize_time_s,
+                       t0 + outcome.first_model_s + optimize_time_s)
+
+        result = self._solve_until(on_model, first_phase_limit, t0, total_s, conflicts)
+        exhausted = bool(result.exhausted)
+        if best and conflicts is not None and optimize_conflicts and not exhausted:
+            start = time.perf_counter()
+            again = self._solve_until(on_model, lambda: start + optimize_time_s, t0, total_s,
+                                      optimize_conflicts)
+            exhausted = bool(again.exhausted)
         outcome.seconds = time.perf_counter() - t0
+        outcome.conflicts = self.conflicts - before
         self.solved_s += outcome.seconds
         if best:
             outcome.status = "sat"
-            outcome.optimum_proven = bool(result.exhausted)
+            outcome.optimum_proven = exhausted
             outcome.model = decode_model(best["symbols"], labels, domain_name)
             outcome.model.cost = best["cost"]
             outcome.drops = [tuple(a.number for a in s.arguments)
@@ -98,6 +111,26 @@ class GroundedProgram:
         elif result.unsatisfiable:
             outcome.status = "unsat"
         return outcome
+
+    def _solve_until(self, on_model, limit, t0: float, total_s: float | None,
+                     conflicts: int | None) -> clingo.SolveResult:
+        """One solve that stops at the wall-clock time ``limit()`` (re-read while it runs),
+        ``t0 + total_s``, or after ``conflicts`` clasp conflicts."""
+        self.control.configuration.solve.solve_limit = \
+            "umax" if conflicts is None else str(max(int(conflicts), 1))
+        with self.control.solve(on_model=on_model, async_=True) as handle:
+            finished = False
+            while not finished:
+                now = time.perf_counter()
+                until = limit() if total_s is None else min(limit(), t0 + total_s)
+                if now >= until:
+                    break
+                finished = handle.wait(min(0.05, until - now))
+            if not finished:
+                handle.cancel()
+            result = handle.get()
+        self.conflicts += int(self.control.statistics["solving"]["solvers"]["conflicts"])
+        return result
 
 
 def run_clingo(programs: list[str], files: Sequence[str], labels: Sequence[str],

@@ -316,9 +316,14 @@ class ASPAbstractionSolver:
 
     ``call_time_s``: time for one configuration to find a first model (or be refuted);
     ``optimize_time_s``: time spent improving a found model; ``threads``: clingo threads
-    (default 2, or 1 per worker with several ``workers``); ``workers``: processes that
-    solve tiers at once (:mod:`~bop_core.abstraction.tier_pool`; 1: tiers are solved one
-    at a time in this process);
+    (default 2, or 1 per worker with several ``workers``, or 1 with ``conflicts_per_s``);
+    ``workers``: processes that solve tiers at once (:mod:`~bop_core.abstraction.tier_pool`;
+    1: tiers are solved one at a time in this process); ``conflicts_per_s``: slices of
+    joint tiers are counted in
+    clasp conflicts, this many per second of slice (and of ``optimize_time_s``), instead
+    of wall-clock seconds, so that with ``threads=1`` the search takes the same path on a
+    fast host and a slow one (the wall-clock limits stay, four times as long plus a
+    second, as a guard; None, the default: wall-clock slices);
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
     atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
     about 3 GiB here); ``budget_growth``: factor by which the cost budget of the tier
@@ -364,13 +369,16 @@ class ASPAbstractionSolver:
                  extra_objects: int = 1, defer_passes: int = 2,
                  cegar_from_arity: int | None = None, cegar_radius: int = 1,
                  param_symmetry: bool = False, check_graph_ratio: float = 4.0,
-                 effective_adds: bool = False, workers: int = 1):
+                 effective_adds: bool = False, workers: int = 1,
+                 conflicts_per_s: float | None = None):
         if workers < 1:
             raise ValueError(f"workers must be at least 1, got {workers}")
         self.call_time_s = call_time_s
         self.optimize_time_s = optimize_time_s
-        # (two clingo threads in this process; one per worker when there are several)
-        self.threads = threads if threads is not None else (2 if workers == 1 else 1)
+        # (two clingo threads in this process; one per worker when there are several, and
+        # one with conflict budgets: clasp's threads race, so two would not repeat a search)
+        self.threads = threads if threads is not None else \
+            (2 if workers == 1 and conflicts_per_s is None else 1)
         self.max_objects = max_objects
         self.max_predicates = max_predicates
         self.max_action_arity = max_action_arity
@@ -387,6 +395,7 @@ class ASPAbstractionSolver:
         self.check_graph_ratio = check_graph_ratio
         self.effective_adds = effective_adds
         self.workers = workers
+        self.conflicts_per_s = conflicts_per_s
         self._check_graphs: list[TransitionGraph] = []
         self._pending: list[TransitionGraph] = []
         self._refuted_objects: dict[str, int] = {}
@@ -918,13 +927,12 @@ class ASPAbstractionSolver:
                                                                  mode, say)
                             running[worker] = (resumed, size)
                             pool.submit(worker, config, recipe,
-                                        SolveCall(tuple(labels), limit, optimize,
-                                                  self.domain_name, total))
+                                        self._solve_call(labels, limit, optimize, total))
                         if not running:
                             break  # every waiting tier was refuted meanwhile
                         worker, config, out = pool.collect()
                         resumed, size = running.pop(worker)
-                        spent[config] = spent.get(config, 0.0) + out.seconds
+                        spent[config] = spent.get(config, 0.0) + self._slice_spent(out)
                         how = "(resumed)" if resumed else f"(grounding {out.ground_s:.2f} s)"
                         tried.append(f"{mode}: {config}: {out.status} in {out.seconds:.2f} s {how}")
                         say(tried[-1])
@@ -968,6 +976,24 @@ class ASPAbstractionSolver:
             rng = (1, config.objects + self.extra_objects)
             checks += graph_facts(GraphFacts(g, i, None, rng), dict(label_ids))
         return TierRecipe("cegar", tuple(programs), tuple(programs + checks), self.threads)
+
+    def _solve_call(self, labels: Sequence[str], limit: float, optimize: float,
+                    total: float | None) -> SolveCall:
+        """The limits of one tier slice: wall-clock seconds, or with ``conflicts_per_s``
+        conflict budgets (wall-clock limits four times as long plus a second only guard
+        them: a busy or slow host must not end a slice before its budget)."""
+        if self.conflicts_per_s is None:
+            return SolveCall(tuple(labels), limit, optimize, self.domain_name, total)
+        return SolveCall(tuple(labels), 4 * limit + 1, 4 * optimize + 1, self.domain_name,
+                         total, conflicts=int(limit * self.conflicts_per_s),
+                         optimize_conflicts=int(optimize * self.conflicts_per_s))
+
+    def _slice_spent(self, out: CallOutcome) -> float:
+        """The seconds of slice a call used: its conflicts at ``conflicts_per_s`` when
+        counted (joint tiers), else its wall-clock seconds."""
+        if self.conflicts_per_s is not None and out.conflicts:
+            return out.conflicts / self.conflicts_per_s
+        return out.seconds
 
     def _next_tier(self, waiting: list[SearchConfig], worker: int,
                    grounded: Mapping[SearchConfig, tuple[int, float]],

@@ -61,14 +61,23 @@ class SolveCall:
     optimize_s: float
     domain_name: str
     total_s: float | None = None
+    #: a clasp conflict budget for a joint program (None: wall-clock limits only; a CEGAR
+    #: program, several solves per call, keeps its wall-clock limits)
+    conflicts: int | None = None
+    optimize_conflicts: int | None = None
 
 
 def _solve(programs: dict, key: Hashable, recipe: TierRecipe | None,
            call: SolveCall) -> CallOutcome:
     if recipe is not None:
-        programs[key] = recipe.build()
-    return programs[key].solve(list(call.labels), call.limit_s, call.optimize_s,
-                               call.domain_name, total_s=call.total_s)
+        programs[key] = (recipe.kind, recipe.build())
+    kind, program = programs[key]
+    if kind == "joint":
+        return program.solve(list(call.labels), call.limit_s, call.optimize_s,
+                             call.domain_name, total_s=call.total_s, conflicts=call.conflicts,
+                             optimize_conflicts=call.optimize_conflicts)
+    return program.solve(list(call.labels), call.limit_s, call.optimize_s, call.domain_name,
+                         total_s=call.total_s)
 
 
 class InlinePool:

@@ -59,6 +59,12 @@ def _progress(quiet: bool):
               help="Worker processes that solve tiers of the bounds search at once (one "
                    "clingo thread each; about one per core). Passed to the backend as "
                    "workers=N when N > 1.")
+@click.option("--conflicts-per-s", type=click.FloatRange(min=1), default=None,
+              help="Count the search's time slices in clasp conflicts (this many per "
+                   "second of slice) instead of wall-clock seconds: the same input gives "
+                   "the same search and model on a fast host and a slow one (one clingo "
+                   "thread; the --time-limit stays wall-clock). Passed to the backend as "
+                   "conflicts_per_s=R.")
 @click.option("--solver", default="asp", show_default=True,
               help="AbstractionSolver backend name (see `bop plugins`).")
 @click.option("--verify", "verify_again", is_flag=True,
@@ -66,7 +72,7 @@ def _progress(quiet: bool):
 @click.option("--quiet", is_flag=True, help="No progress output.")
 def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, max_predicates,
              max_predicate_arity, max_action_arity, max_static, effective_adds, workers,
-             solver, verify_again, quiet):
+             conflicts_per_s, solver, verify_again, quiet):
     """Learn the simplest STRIPS domain whose grounding regenerates GRAPH_FILES (.lp/.json)."""
     from bop_core.abstraction.artifacts import write_abstraction
     from bop_core.abstraction.types import AbstractionBounds
@@ -82,6 +88,8 @@ def abstract(graph_files, out_dir, verify_files, partial, time_limit, objects, m
     options = {"effective_adds": True} if effective_adds else {}
     if workers > 1:
         options["workers"] = workers
+    if conflicts_per_s is not None:
+        options["conflicts_per_s"] = conflicts_per_s
     backend = load_backend("abstraction_solver", solver, **options)
     kwargs = {"verify_graphs": checks, "assume_complete": None if partial is None else not partial}
     try:
