@@ -11,36 +11,18 @@ The graphs are grid walks generated from ``bop_core/planning/domains/grid.pddl``
 
 from __future__ import annotations
 
-from pathlib import Path
+from grid_walks import grid_walk  # tests/ is on sys.path
 
 from bop_core.abstraction.asp_program import GraphFacts, bound_facts, graph_facts
 from bop_core.abstraction.cegar import CegarProgram
 from bop_core.abstraction.solver import ASPAbstractionSolver
 from bop_core.abstraction.verify import verify_abstraction
-from bop_core.planning.model import Atom
-from bop_core.planning.pddl_io import read_domain
-from bop_core.planning.state_space import reachable_state_graph
-
-GRID = Path(__file__).resolve().parents[1] / "bop_core" / "planning" / "domains" / "grid.pddl"
-
-
-def _grid_walk(rows: int, cols: int, name: str):
-    """The state graph of an agent walking a ``rows`` x ``cols`` grid from cell 1-1."""
-    cells = [f"c{i}-{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
-    init = [Atom("agent-at", ("c1-1",))]
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            for di, dj in ((0, 1), (1, 0), (0, -1), (-1, 0)):
-                if 1 <= i + di <= rows and 1 <= j + dj <= cols:
-                    init.append(Atom("adjacent", (f"c{i}-{j}", f"c{i + di}-{j + dj}")))
-    graph, _ = reachable_state_graph(read_domain(GRID), cells, init, name=name)
-    return graph
 
 
 def test_a_refuting_graph_is_checked_instead_of_learned_from():
     # the 2-cell walk's model does not explain the 3-cell walk; the model found next is
     # learned on the 2-cell walk alone and regenerates both
-    small, large = _grid_walk(1, 2, "walk2"), _grid_walk(1, 3, "walk3")
+    small, large = grid_walk(1, 2, "walk2"), grid_walk(1, 3, "walk3")
     out = ASPAbstractionSolver(threads=1, check_graph_ratio=4.0).solve(
         [small], verify_graphs=[large], time_limit_s=60, assume_complete=True)
     assert out.stats["learned_on"] == ["walk2"]
@@ -59,7 +41,7 @@ def test_a_checker_with_a_larger_graph_turns_its_cores_into_nogoods():
     # proposer: the 2-cell walk; checker: the 2-cell and the 3-cell walk. The proposer's
     # first schemas fail on the 3-cell walk; the model the checker completes has
     # valuations of both walks that the verifier accepts
-    small, large = _grid_walk(1, 2, "walk2"), _grid_walk(1, 3, "walk3")
+    small, large = grid_walk(1, 2, "walk2"), grid_walk(1, 3, "walk3")
     labels = sorted(small.labels)
     ids = {labels[0]: 1}
     proposer = bound_facts(labels, 2, 2, 2) + graph_facts(GraphFacts(small, 1, None, (1, 2)),

@@ -7,33 +7,14 @@ The graphs are grid walks generated from ``bop_core/planning/domains/grid.pddl``
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
+from grid_walks import grid_walk  # tests/ is on sys.path
 
 from bop_core.abstraction.asp_program import GraphFacts, bound_facts, graph_facts
 from bop_core.abstraction.solver import ASPAbstractionSolver, SearchConfig
 from bop_core.abstraction.tier_pool import InlinePool, ProcessPool, SolveCall, TierRecipe
 from bop_core.abstraction.verify import verify_abstraction
 from bop_core.errors import AbstractionError
-from bop_core.planning.model import Atom
-from bop_core.planning.pddl_io import read_domain
-from bop_core.planning.state_space import reachable_state_graph
-
-GRID = Path(__file__).resolve().parents[1] / "bop_core" / "planning" / "domains" / "grid.pddl"
-
-
-def _grid_walk(rows: int, cols: int, name: str):
-    """The state graph of an agent walking a ``rows`` x ``cols`` grid from cell 1-1."""
-    cells = [f"c{i}-{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
-    init = [Atom("agent-at", ("c1-1",))]
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            for di, dj in ((0, 1), (1, 0), (0, -1), (-1, 0)):
-                if 1 <= i + di <= rows and 1 <= j + dj <= cols:
-                    init.append(Atom("adjacent", (f"c{i}-{j}", f"c{i + di}-{j + dj}")))
-    graph, _ = reachable_state_graph(read_domain(GRID), cells, init, name=name)
-    return graph
 
 
 def _tier(graph, objects: int, predicates: int, arity: int) -> TierRecipe:
@@ -49,7 +30,7 @@ def _call(graph, limit: float = 30.0) -> SolveCall:
 
 
 def test_two_workers_solve_two_tiers_and_keep_their_programs():
-    walk = _grid_walk(2, 2, "walk4")
+    walk = grid_walk(2, 2, "walk4")
     with ProcessPool(2) as pool:
         assert pool.idle() == [0, 1]
         # a tier too small for the walk (refuted) and one with its model
@@ -73,7 +54,7 @@ def test_two_workers_solve_two_tiers_and_keep_their_programs():
 
 
 def test_a_bad_recipe_is_reported_with_its_tier():
-    walk = _grid_walk(1, 2, "walk2")
+    walk = grid_walk(1, 2, "walk2")
     with ProcessPool(1) as pool:
         pool.submit(0, "odd", TierRecipe("nonsense", ()), _call(walk))
         with pytest.raises(AbstractionError, match="unknown tier recipe kind 'nonsense'"):
@@ -84,7 +65,7 @@ def test_a_bad_recipe_is_reported_with_its_tier():
 
 
 def test_closing_stops_a_worker_that_is_still_solving():
-    walk = _grid_walk(3, 3, "walk9")
+    walk = grid_walk(3, 3, "walk9")
     pool = ProcessPool(1)
     # a large tier that will not finish within the test
     pool.submit(0, "big", _tier(walk, 9, 7, 3), _call(walk, limit=300.0))
@@ -95,7 +76,7 @@ def test_closing_stops_a_worker_that_is_still_solving():
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_the_search_with_workers_learns_a_verified_model(workers):
-    small, large = _grid_walk(1, 3, "walk3"), _grid_walk(2, 3, "walk6")
+    small, large = grid_walk(1, 3, "walk3"), grid_walk(2, 3, "walk6")
     solver = ASPAbstractionSolver(threads=1, workers=workers)
     lines: list[str] = []
     out = solver.solve([small], verify_graphs=[large], time_limit_s=120,
@@ -122,7 +103,7 @@ def test_bop_abstract_passes_workers_to_the_solver(tmp_path):
     from bop_core.graph.io import write_graph_json
 
     path = tmp_path / "walk3.json"
-    write_graph_json(_grid_walk(1, 3, "walk3"), path)
+    write_graph_json(grid_walk(1, 3, "walk3"), path)
     runner = CliRunner()
     done = runner.invoke(cli, ["abstract", str(path), "--complete", "--workers", "2",
                                "--out", str(tmp_path / "out")])
@@ -138,7 +119,7 @@ def test_a_conflict_budget_ends_a_call_and_the_next_call_resumes():
     from bop_core.abstraction.asp_program import encoding_path
     from bop_core.abstraction.clingo_call import GroundedProgram
 
-    walk = _grid_walk(2, 3, "walk6")
+    walk = grid_walk(2, 3, "walk6")
     recipe = _tier(walk, 6, 2, 2)
     program = GroundedProgram(list(recipe.programs), [encoding_path("strips.lp")], 1)
     labels = sorted({e.label for e in walk.edges})
@@ -159,7 +140,7 @@ def _without_times(lines: list[str]) -> list[str]:
 def test_conflict_budgets_make_the_search_repeatable():
     # slices of a few conflicts each (0.005 s at 1000 per second): tiers run out of their
     # slices and are resumed many times, at the same points in both runs
-    small, large = _grid_walk(1, 3, "walk3"), _grid_walk(2, 3, "walk6")
+    small, large = grid_walk(1, 3, "walk3"), grid_walk(2, 3, "walk6")
     runs = []
     for _ in range(2):
         solver = ASPAbstractionSolver(threads=1, call_time_s=0.02, conflicts_per_s=1000)
@@ -178,7 +159,7 @@ def test_bop_abstract_passes_conflicts_per_s_to_the_solver(tmp_path):
     from bop_core.graph.io import write_graph_json
 
     path = tmp_path / "walk3.json"
-    write_graph_json(_grid_walk(1, 3, "walk3"), path)
+    write_graph_json(grid_walk(1, 3, "walk3"), path)
     runner = CliRunner()
     reports = []
     for run in ("a", "b"):

@@ -319,11 +319,10 @@ class ASPAbstractionSolver:
     (default 2, or 1 per worker with several ``workers``, or 1 with ``conflicts_per_s``);
     ``workers``: processes that solve tiers at once (:mod:`~bop_core.abstraction.tier_pool`;
     1: tiers are solved one at a time in this process); ``conflicts_per_s``: slices of
-    joint tiers are counted in
-    clasp conflicts, this many per second of slice (and of ``optimize_time_s``), instead
-    of wall-clock seconds, so that with ``threads=1`` the search takes the same path on a
-    fast host and a slow one (the wall-clock limits stay, four times as long plus a
-    second, as a guard; None, the default: wall-clock slices);
+    joint tiers are counted in clasp conflicts, this many per second of slice (and of
+    ``optimize_time_s``), instead of wall-clock seconds, so that with ``threads=1`` the
+    search takes the same path on a fast host and a slow one (the wall-clock limits stay,
+    four times as long plus a second, as a guard; None, the default: wall-clock slices);
     ``max_ground_size``: tiers whose estimated ground program (edges x groundings x ground
     atoms) is larger are skipped, which keeps memory bounded (an estimate of 1.4e6 took
     about 3 GiB here); ``budget_growth``: factor by which the cost budget of the tier
